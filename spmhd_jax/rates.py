@@ -28,7 +28,7 @@ class Fluid(eqx.Module):
     cs: jnp.ndarray
     vfast: jnp.ndarray   # fast magnetosonic speed sqrt(c_s² + v_A²) (= c_s without MHD)
     B: jnp.ndarray       # physical field (N, 3) (zeros without MHD)
-    c_h: jnp.ndarray     # cleaning speed: Params.overclean × max fast speed (scalar)
+    c_h: jnp.ndarray     # (N,) cleaning speed: Params.overclean × the fast speed (local or its maximum)
 
 
 class Rates(eqx.Module):
@@ -53,7 +53,10 @@ def fluid_state(u, w, dens: Density, config: Config, params: Params) -> Fluid:
         vfast = jnp.sqrt(cs * cs + mhd.alfven_speed_squared(B, dens.rho, params.mu0))
     else:
         B, vfast = jnp.zeros_like(w), cs
-    c_h = params.overclean * jnp.max(vfast) if config.mhd and config.cleaning else jnp.zeros((), cs.dtype)
+    c_h = jnp.zeros_like(cs)
+    if config.mhd and config.cleaning:
+        c_h = params.overclean * (vfast if config.cleaning_speed == "local"
+                                  else jnp.full_like(vfast, jnp.max(vfast)))
     return Fluid(h=dens.h, rho=dens.rho, omega=dens.omega, P=P, cs=cs, vfast=vfast, B=B, c_h=c_h)
 
 

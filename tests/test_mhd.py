@@ -42,11 +42,15 @@ def test_momentum_conserved_to_round_off_without_correction(ndim, induction):
     assert np.max(np.abs(p_corr)) > 1e-6 * scale
 
 
-def test_cleaning_exchanges_magnetic_and_psi_energy_exactly():
+@pytest.mark.parametrize("cleaning_speed", ["global", "local"])
+def test_cleaning_exchanges_magnetic_and_psi_energy_exactly(cleaning_speed):
     """With v = 0 (no ρ change, ∇·v = 0) and σ = 0, the cleaning terms satisfy
-    d/dt [Σ m B²/(2μ0ρ) + Σ m ψ̃²/(2μ0ρ)] = 0 to round-off; with σ > 0 the damping
-    only removes energy."""
-    scene = _mhd_scene(ndim=2, n=16, v_rms=0.0, psi=0.3)
+    d/dt [Σ m B²/(2μ0ρ) + Σ m ψ̃²/(2μ0ρ)] = 0 to round-off, for one c_h and for a c_h
+    that differs from particle to particle; with σ > 0 the damping only removes energy."""
+    scene = _mhd_scene(ndim=2, n=16, v_rms=0.0, psi=0.3, cleaning_speed=cleaning_speed)
+    c_h = integrate.prepare(scene).fluid.c_h
+    if cleaning_speed == "local":  # the random field makes the fast speeds differ
+        assert float(jnp.ptp(c_h)) > 0.1 * float(jnp.max(c_h))
     scene = Scene(scene.state, scene.config, eqx.tree_at(lambda p: p.sigma_clean, scene.params, jnp.asarray(0.0)))
     on, off = integrate.prepare(scene), _rates(scene, cleaning=False)
     s, f = on.state, on.fluid

@@ -52,14 +52,17 @@ Artificial resistivity (Price & Monaghan 2005), with a symmetric pair speed v_B,
     α_B,max = Params.alpha_B, α_B,min = Params.alpha_B_min, C = Params.av_decay.
 
 Hyperbolic/parabolic cleaning (Tricco & Price 2012; Tricco, Price & Bate 2016), with
-ψ̃ = ψ/c_h evolved and c_h the global maximum fast speed × Params.overclean:
+ψ̃ = ψ/c_h evolved and c_h,a = Params.overclean × v_fast,a (Config.cleaning_speed =
+'local', Tricco, Price & Bate 2016) or × max_b v_fast,b ('global', Tricco & Price 2012):
 
-    dB_a/dt   += -(∇ψ)_a,   (∇ψ)_a = ρ_a Σ_b m_b [ψ_a F(h_a)/(Ω_a ρ_a²) + ψ_b F(h_b)/(Ω_b ρ_b²)] r̂
-    dψ̃_a/dt   = -c_h (∇·B)_a - ψ̃_a/τ_a - ½ ψ̃_a (∇·v)_a,   τ_a = h_a/(σ c_h), σ = Params.sigma_clean
+    dB_a/dt   += -(∇ψ)_a,   (∇ψ)_a = ρ_a Σ_b m_b [ψ_a F(h_a)/(Ω_a ρ_a²) + ψ_b F(h_b)/(Ω_b ρ_b²)] r̂,
+                ψ_a = c_h,a ψ̃_a
+    dψ̃_a/dt   = -c_h,a (∇·B)_a - ψ̃_a/τ_a - ½ ψ̃_a (∇·v)_a,   τ_a = h_a/(σ c_h,a), σ = Params.sigma_clean
 
-The symmetric ∇ψ and the difference ∇·B are conjugate, so with one c_h the hyperbolic
-part moves energy between Σ m B²/(2μ0ρ) and E_ψ = Σ m ψ̃²/(2μ0ρ) exactly; the damping
-only removes it.
+The symmetric ∇ψ and the difference ∇·B are conjugate, so (for either speed: the c_h,a
+of the two terms cancel in the product) the hyperbolic part moves energy between
+Σ m B²/(2μ0ρ) and E_ψ = Σ m ψ̃²/(2μ0ρ) exactly; the damping only removes it.  Evolving
+ψ̃ rather than ψ is what keeps this exact when c_h varies in space and time (TPB16).
 """
 import jax.numpy as jnp
 
