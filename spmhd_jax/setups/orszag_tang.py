@@ -1,7 +1,9 @@
 """The Orszag-Tang vortex (Orszag & Tang 1979), 2D and the thin 3D slab of review §5.1.1.
 
-x, y ∈ [0, 1] periodic (and z ∈ [0, n_z Δx] in 3D: 512 × 512 × 12 at full size, so
-z ∈ [0, 3/128]), a cubic lattice, γ = 5/3 and
+x, y ∈ [0, 1] periodic (and z ∈ [0, n_z Δz] in 3D: 512 × 512 × 12 at full size, so
+z ∈ [0, 3/128]), a cubic lattice (or ``lattice = close_packed``: hexagonal layers with
+rows √3/2 Δx apart, n_z hcp layers √(2/3) Δx apart, as Phantom's ``orstang`` setup
+with 24 layers: 113,664 particles at nx = 64), γ = 5/3 and
 
     ρ = 25/(36π),  P = 5/(12π),  v = (-sin 2πy, sin 2πx, 0),  B = B0 (-sin 2πy, sin 4πx, 0),
 
@@ -24,6 +26,7 @@ DEFAULTS = {
     "ndim": 3,          # 2 for the original 2D problem
     "nx": 512,          # particles along x and y
     "nz": 12,           # layers of the 3D slab
+    "lattice": "cubic", # or "close_packed" (Phantom's orstang: nz = 24 hcp layers)
     "kernel": "m4",
     "cleaning": True,
     "resistivity": "price2018",
@@ -46,9 +49,13 @@ def build(values: dict) -> Scene:
     if ndim == 3 and nz < 6:
         raise ValueError(f"orszag-tang: nz={nz}; the periodic slab needs at least 6 layers "
                          "(the kernel support must fit in half its thickness)")
+    kind = values["lattice"]
+    if kind not in ("cubic", "close_packed"):
+        raise ValueError(f"orszag-tang: lattice={kind!r}; must be 'cubic' or 'close_packed'")
     dx = 1.0 / nx
-    lo, hi = (0.0,) * ndim, (1.0, 1.0, nz * dx)[:ndim]
-    lat = make_lattice("cubic", lo, hi, dx)
+    dz = dx if kind == "cubic" else np.sqrt(2.0 / 3.0) * dx
+    lo, hi = (0.0,) * ndim, (1.0, 1.0, nz * dz)[:ndim]
+    lat = make_lattice(kind, lo, hi, dx)
     n = lat.n
     x = lat.x
     m = np.full(n, RHO0 * lat.box.volume / n)
@@ -58,7 +65,7 @@ def build(values: dict) -> Scene:
     config = Config(box=lat.box, kernel=values["kernel"], mhd=True, cleaning=bool(values["cleaning"]),
                     resistivity=values["resistivity"])
     params = default_params(config, gamma=GAMMA)
-    h0 = float(params.hfact) * dx
+    h0 = float(params.hfact) * (lat.box.volume / n) ** (1.0 / ndim)
     state = make_state(x, v, m, P0 / ((GAMMA - 1) * RHO0), h0, alpha=float(params.alpha_min), B=B)
     return Scene(state, config, params, meta=dict(setup="orszag-tang", values=dict(values), t_end=T_END, dx=dx))
 

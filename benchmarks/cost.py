@@ -1,0 +1,218 @@
+"""Cost of 3D SPH hydrodynamics and ideal SPMHD per particle per step.
+
+    python -m benchmarks.cost [--scene ot|box] [--sizes 32 64 128] [--layers 24]
+                              [--lattice close_packed|cubic] [--physics mhd hydro]
+                              [--dtype float64 float32] [--steps 20] [--cache]
+
+Scenes.  ``ot`` (default): the 3D Orszag-Tang slab of review §5.1.1 at t = 0, nx
+particles along x, ``--layers`` layers in z, on a close-packed lattice (24 layers:
+Phantom's ``orstang`` setup, 27,648 / 113,664 / 454,656 particles at nx = 32, 64, 128)
+or the review's cubic one (12 layers); ``hydro`` is the same flow without the field.
+``box``: a periodic unit box with an n³ cubic lattice perturbed by 5 % of the spacing,
+random velocities (rms 0.1 c_s) and, for ``mhd``, a uniform field (β ≈ 1.7).
+Physics: the project defaults (M4, h_fact 1.2, Morris & Monaghan switch, conductivity,
+native neighbour search); ``mhd`` adds B/ρ induction, the Børve correction, Price et
+al. (2018) resistivity and hyperbolic/parabolic cleaning.
+
+Each case runs in a fresh subprocess (so its peak memory is its own) and reports:
+
+- compile time of the chunked step, cold; with ``--cache`` the case is run twice with
+  one fresh JAX persistent compilation cache directory and the second compile time is
+  the cached one,
+- wall and process-CPU ns per particle per step over ``--steps`` steps,
+- neighbour-list rebuilds per step and the share of one step that one rebuild, the
+  density/h solve and the rates take (each jitted alone, so the shares add up to about,
+  not exactly, 1 with rebuilds amortised),
+- peak resident memory per particle (kB), total and above the footprint after import
+  and set-up.
+
+Prints one table and writes ``benchmarks/results/cost.json``.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import resource
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+RESULTS = Path(__file__).resolve().parent / "results"
+
+
+def _timed(fn, *args, repeats=3):
+    import jax
+
+    jax.block_until_ready(fn(*args))
+    best = float("inf")
+    for _ in range(repeats):
+        t = time.perf_counter()
+        jax.block_until_ready(fn(*args))
+        best = min(best, time.perf_counter() - t)
+    return best
+
+
+def _scene(kind: str, n: int, layers: int, lattice: str, with_mhd: bool, dtype: str, skin: float | None = None):
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from spmhd_jax import setups
+    from spmhd_jax.config import Config, default_params
+    from spmhd_jax.scene import Scene
+    from spmhd_jax.setups.lattice import make_lattice
+    from spmhd_jax.state import make_state
+
+    dt_ = jnp.float32 if dtype == "float32" else jnp.float64
+    if kind == "ot":
+        scene = setups.make_scene("orszag-tang", ndim=3, nx=n, nz=layers, lattice=lattice)
+        if not with_mhd:
+            scene = Scene(scene.state, scene.config.replace(mhd=False), scene.params, scene.meta)
+    else:
+        lat = make_lattice("cubic", (0.0,) * 3, (1.0,) * 3, 1.0 / n, perturbation=0.05 / n, seed=1)
+        v = 0.1 * np.random.default_rng(2).standard_normal((lat.n, 3))
+        config = Config(box=lat.box, mhd=with_mhd)
+        B = np.tile([0.5, 0.3, 0.2], (lat.n, 1)) if with_mhd else None
+        state = make_state(lat.x, v, np.full(lat.n, 1.0 / lat.n), 1.0, 1.2 / n, alpha=1.0, B=B)
+        scene = Scene(state, config, default_params(config, gamma=5.0 / 3.0))
+    if skin is not None:
+        scene = Scene(scene.state, scene.config.replace(neighbour_skin=skin), scene.params, scene.meta)
+    cast = lambda t: jax.tree.map(lambda a: a.astype(dt_) if jnp.issubdtype(a.dtype, jnp.floating) else a, t)
+    return Scene(cast(scene.state), scene.config, cast(scene.params), scene.meta)
+
+
+def measure(kind: str, n: int, layers: int, lattice: str, steps: int, dtype: str, with_mhd: bool,
+            skin: float | None = None) -> dict:
+    import jax
+    import jax.numpy as jnp
+
+    from spmhd_jax import density, integrate
+    from spmhd_jax.rates import compute_rates, fluid_state
+
+    scene = _scene(kind, n, layers, lattice, with_mhd, dtype, skin)
+    config, params = scene.config, scene.params
+    t0 = time.perf_counter()
+    carry = integrate.prepare(scene)
+    prepare_s = time.perf_counter() - t0
+    base_kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    t_end = jnp.asarray(1e9, carry.state.x.dtype)
+    t0 = time.perf_counter()
+    compiled = integrate.advance.lower(carry, params, t_end, 0.0, config, steps).compile()
+    compile_s = time.perf_counter() - t0
+    carry = jax.block_until_ready(compiled(carry, params, t_end, 0.0))  # warm, and past the first steps
+    c0, w0 = time.process_time(), time.perf_counter()
+    out = jax.block_until_ready(compiled(carry, params, t_end, 0.0))
+    wall, cpu = time.perf_counter() - w0, time.process_time() - c0
+    done = int(out.n_steps) - int(carry.n_steps)
+    if int(out.status.code) != 0 or done != steps:
+        raise RuntimeError(f"benchmark run failed: {out.status.message} after {done} steps")
+
+    s, nl = out.state, out.nl
+    search = integrate.neighbour_search(config)
+    build = jax.jit(lambda x, h, nl: search.build(x, h, nl))
+    solve = jax.jit(lambda h, m, hf, x, idx: density.solve_density(
+        h, m, hf, x, idx, config.box, config.kernel_fn, 3, config.h_tol, config.h_max_iter))
+    dens = solve(s.h, s.m, params.hfact, s.x, nl.idx)
+    rates = jax.jit(lambda v, u, a, aB, psi, m, x, idx, w, d: compute_rates(
+        v, u, a, aB, psi, m, x, idx, fluid_state(u, w, d, config, params), config, params))
+    t_build = _timed(build, s.x, s.h, nl)
+    t_solve = _timed(solve, s.h, s.m, params.hfact, s.x, nl.idx)
+    w = s.B / dens.rho[:, None] if config.mhd else s.B
+    t_rates = _timed(rates, s.v, s.u, s.alpha, s.alpha_B, s.psi, s.m, s.x, nl.idx, w, dens)
+    per_step = wall / steps
+    npart = s.n
+    peak_kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    return dict(
+        scene=kind, lattice=lattice if kind == "ot" else "cubic", layers=layers if kind == "ot" else n,
+        skin=config.neighbour_skin, n=n, particles=npart, dtype=dtype, physics="mhd" if with_mhd else "hydro", steps=steps,
+        capacity=nl.capacity, mean_neighbours=float(jnp.mean(nl.count)), h_iterations_last=int(dens.n_iter),
+        rebuilds_per_step=(int(out.n_builds) - int(carry.n_builds)) / steps,
+        prepare_s=prepare_s, compile_s=compile_s,
+        wall_ns_per_particle_step=1e9 * per_step / npart,
+        cpu_ns_per_particle_step=1e9 * cpu / steps / npart,
+        share_neighbour_build=t_build / per_step, share_density=t_solve / per_step,
+        share_rates=t_rates / per_step,
+        peak_rss_kb_per_particle=peak_kb / npart,
+        run_rss_kb_per_particle=max(peak_kb - base_kb, 0) / npart,
+    )
+
+
+def _run_case(args, n, physics, dtype, cache_dir=None):
+    cmd = [sys.executable, "-m", "benchmarks.cost", "--one", str(n), "--scene", args.scene,
+           "--layers", str(args.layers), "--lattice", args.lattice, "--steps", str(args.steps),
+           "--dtype", dtype, "--physics", physics] + ([] if args.skin is None else ["--skin", str(args.skin)])
+    env = dict(os.environ)
+    if cache_dir is not None:
+        env.update(JAX_COMPILATION_CACHE_DIR=str(cache_dir), JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0",
+                   JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES="0")
+    res = subprocess.run(cmd, capture_output=True, text=True, cwd=Path(__file__).resolve().parent.parent, env=env)
+    if res.returncode != 0:
+        print(res.stderr[-3000:], file=sys.stderr)
+        raise SystemExit(f"cost: {physics} {dtype} n={n} failed")
+    return json.loads(res.stdout.strip().splitlines()[-1])
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--scene", choices=("ot", "box"), default="ot")
+    ap.add_argument("--sizes", type=int, nargs="+", default=[32, 64])
+    ap.add_argument("--layers", type=int, default=24, help="z layers of the Orszag-Tang slab")
+    ap.add_argument("--lattice", choices=("close_packed", "cubic"), default="close_packed")
+    ap.add_argument("--physics", nargs="+", choices=("mhd", "hydro"), default=["mhd", "hydro"])
+    ap.add_argument("--dtype", nargs="+", choices=("float64", "float32"), default=["float64"])
+    ap.add_argument("--steps", type=int, default=20)
+    ap.add_argument("--skin", type=float, help="neighbour-list skin (default: Config's)")
+    ap.add_argument("--cache", action="store_true", help="also time the compile from a persistent cache")
+    ap.add_argument("--one", type=int, help=argparse.SUPPRESS)  # internal: measure one case in-process
+    args = ap.parse_args(argv)
+    if args.one is not None:
+        import jax
+
+        if os.environ.get("JAX_COMPILATION_CACHE_DIR"):
+            jax.config.update("jax_compilation_cache_dir", os.environ["JAX_COMPILATION_CACHE_DIR"])
+        print(json.dumps(measure(args.scene, args.one, args.layers, args.lattice, args.steps,
+                                 args.dtype[0], args.physics[0] == "mhd", args.skin)))
+        return 0
+    rows = []
+    for physics in args.physics:
+        for dtype in args.dtype:
+            for n in args.sizes:
+                if args.cache:
+                    with tempfile.TemporaryDirectory() as cache:
+                        first = _run_case(args, n, physics, dtype, cache)
+                        row = _run_case(args, n, physics, dtype, cache)
+                    row["compile_cold_s"], row["compile_cached_s"] = first["compile_s"], row["compile_s"]
+                else:
+                    row = _run_case(args, n, physics, dtype)
+                    row["compile_cold_s"], row["compile_cached_s"] = row["compile_s"], None
+                rows.append(row)
+                _print_row(row, header=len(rows) == 1)
+    RESULTS.mkdir(exist_ok=True)
+    meta = dict(machine=platform.machine(), cpus=os.cpu_count(), python=platform.python_version(),
+                argv=sys.argv[1:] if argv is None else list(argv))
+    path = RESULTS / "cost.json"
+    path.write_text(json.dumps(dict(meta=meta, rows=rows), indent=2))
+    print(f"written {path}")
+    return 0
+
+
+def _print_row(r, header):
+    if header:
+        print(f"{'scene':>5} {'lattice':>12} {'physics':>7} {'n':>4} {'N':>7} {'dtype':>7} {'K':>4} {'nbrs':>5} "
+              f"{'compile s':>9} {'cached s':>8} {'wall ns/p/st':>12} {'cpu ns/p/st':>11} {'reb/st':>6} "
+              f"{'nbr':>5} {'dens':>5} {'rates':>5} {'kB/p':>6} {'run kB/p':>8}")
+    cached = "-" if r["compile_cached_s"] is None else f"{r['compile_cached_s']:.1f}"
+    print(f"{r['scene']:>5} {r['lattice']:>12} {r['physics']:>7} {r['n']:>4} {r['particles']:>7} {r['dtype']:>7} "
+          f"{r['capacity']:>4} {r['mean_neighbours']:>5.1f} {r['compile_cold_s']:>9.1f} {cached:>8} "
+          f"{r['wall_ns_per_particle_step']:>12.0f} {r['cpu_ns_per_particle_step']:>11.0f} "
+          f"{r['rebuilds_per_step']:>6.2f} {r['share_neighbour_build']:>5.2f} {r['share_density']:>5.2f} "
+          f"{r['share_rates']:>5.2f} {r['peak_rss_kb_per_particle']:>6.1f} {r['run_rss_kb_per_particle']:>8.1f}",
+          flush=True)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
