@@ -12,7 +12,9 @@ field is validated on construction, before any compilation; a bad value raises
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass
+from typing import Callable, Optional
 
 import equinox as eqx
 import jax.numpy as jnp
@@ -31,6 +33,7 @@ MHD_FORCES = ("conservative", "morris1996")
 GRADIENT_FORMS = ("standard", "geometric")
 CLEANING_SPEEDS = ("local", "global")
 NEIGHBOUR_BACKENDS = ("native", "jaxmd")
+NONIDEAL_TERMS = ("ohmic", "ambipolar", "hall")
 
 
 def _check_choice(field, value, allowed):
@@ -94,6 +97,27 @@ class Config:
                     time steps).  With our global time step the global speed costs
                     no extra steps and cleans better: Orszag-Tang 64², median ε_divB
                     at t = 0.5 6.3e-3 (global), 7.9e-3 (local), 1.6e-2 (no cleaning).
+    nonideal:       the non-ideal MHD terms compiled, a subset of ('ohmic', 'ambipolar',
+                    'hall') (a single name or any sequence is accepted and stored as a
+                    tuple in that order; default () : ideal); ``physics.nonideal``
+                    (Wurster, Price & Ayliffe 2014).  Needs mhd=True.
+    eta_function:   None (default: η_O, η_A, η_H are Params.eta_ohm, eta_ambi, eta_hall)
+                    or a hashable callable ``f(rho, u, B, params) -> (eta_O, eta_A,
+                    eta_H)`` giving them per particle ((N,) arrays or scalars; B is
+                    (N, 3)); traced with the run, so keep it differentiable (no
+                    Python branching on values).  A Config holding a function cannot be
+                    written to a snapshot's JSON metadata.
+    C_eta:          non-ideal diffusion time step Δt = C_eta h²/(η_O + η_A) (1/(2π);
+                    Phantom: 0.12).
+    C_hall:         Hall time step Δt = C_hall h²/|η_H| (Phantom: 1/(4π)).
+    sts_substeps:   0 (default: Ohmic and ambipolar explicit, inside the KDK step) or the
+                    largest number N of super-time-stepping sub-steps per step
+                    (Alexiades et al. 1996): the Ohmic/ambipolar terms are then taken out
+                    of the force evaluation and integrated by one STS cycle per step
+                    (``integrate.step``), and they limit the step only to S(N, ν) times
+                    the explicit one.
+    sts_nu:         the STS damping parameter ν in (0, 1) (0.01): smaller ν, longer
+                    cycles (S → N² as ν → 0) but less damping of the stiffest modes.
     """
 
     box: Box
@@ -118,6 +142,12 @@ class Config:
     resistivity: str = "price2018"
     cleaning: bool = True
     cleaning_speed: str = "global"
+    nonideal: tuple = ()
+    eta_function: Optional[Callable] = None
+    C_eta: float = 1.0 / (2.0 * math.pi)
+    C_hall: float = 1.0 / (4.0 * math.pi)
+    sts_substeps: int = 0
+    sts_nu: float = 0.01
 
     def __post_init__(self):
         if not isinstance(self.box, Box):
@@ -150,6 +180,38 @@ class Config:
         if self.mhd_force == "morris1996" and self.tensile_correction:
             raise ValueError("Config.mhd_force='morris1996' already removes the tensile instability; "
                              "set tensile_correction=False (the Børve correction is for the conservative force)")
+        self._check_nonideal()
+
+    def _check_nonideal(self):
+        terms = self.nonideal
+        if isinstance(terms, str):
+            terms = (terms,)
+        try:
+            terms = tuple(terms)
+        except TypeError:
+            raise ValueError(f"Config.nonideal={self.nonideal!r} must be a name or a sequence of names "
+                             f"from {NONIDEAL_TERMS}") from None
+        for t in terms:
+            _check_choice("nonideal", t, NONIDEAL_TERMS)
+        if len(set(terms)) != len(terms):
+            raise ValueError(f"Config.nonideal={self.nonideal!r} names a term twice")
+        object.__setattr__(self, "nonideal", tuple(t for t in NONIDEAL_TERMS if t in terms))
+        if self.nonideal and not self.mhd:
+            raise ValueError(f"Config.nonideal={self.nonideal!r} needs mhd=True")
+        if self.eta_function is not None:
+            if not callable(self.eta_function):
+                raise ValueError(f"Config.eta_function={self.eta_function!r} must be a callable or None")
+            if not self.nonideal:
+                raise ValueError("Config.eta_function is set but Config.nonideal names no term")
+        _check_range("C_eta", self.C_eta, 0.0, 1.0, lo_open=True)
+        _check_range("C_hall", self.C_hall, 0.0, 1.0, lo_open=True)
+        if isinstance(self.sts_substeps, bool) or not isinstance(self.sts_substeps, int) \
+                or not 0 <= self.sts_substeps <= 1000:
+            raise ValueError(f"Config.sts_substeps={self.sts_substeps!r} must be an int in [0, 1000]")
+        if self.sts_substeps > 0 and not any(t in self.nonideal for t in ("ohmic", "ambipolar")):
+            raise ValueError("Config.sts_substeps > 0 needs 'ohmic' or 'ambipolar' in Config.nonideal "
+                             "(super-time-stepping is for the diffusive terms only)")
+        _check_range("sts_nu", self.sts_nu, 0.0, 1.0, lo_open=True, hi_open=True)
 
     @property
     def ndim(self) -> int:
@@ -182,6 +244,9 @@ class Params(eqx.Module):
     alpha_B_min: floor of the Price & Monaghan (2005) α_B switch (0)
     sigma_clean: cleaning damping σ, τ = h/(σ c_h) (Phantom's psidecayfac, 1)
     overclean: c_h = overclean × max fast speed (Phantom's overcleanfac, 1)
+    eta_ohm, eta_ambi, eta_hall: non-ideal coefficients η_O ≥ 0, η_A ≥ 0, η_H (any sign),
+               diffusivities (length²/time) used by the terms Config.nonideal names
+               (0; ``physics.nonideal``)
     """
 
     hfact: jnp.ndarray
@@ -200,6 +265,9 @@ class Params(eqx.Module):
     alpha_B_min: jnp.ndarray
     sigma_clean: jnp.ndarray
     overclean: jnp.ndarray
+    eta_ohm: jnp.ndarray
+    eta_ambi: jnp.ndarray
+    eta_hall: jnp.ndarray
 
 
 def default_params(config: Config, **overrides) -> Params:
@@ -209,6 +277,7 @@ def default_params(config: Config, **overrides) -> Params:
         alpha_min=0.1 if config.viscosity == "morris_monaghan" else 0.0,
         beta_av=2.0, alpha_u=1.0, av_decay=0.1,
         mu0=1.0, beta_hat=0.5, switch_beta_full=2.0, switch_beta_zero=10.0, alpha_B=1.0, alpha_B_min=0.0, sigma_clean=1.0, overclean=1.0,
+        eta_ohm=0.0, eta_ambi=0.0, eta_hall=0.0,
     )
     unknown = set(overrides) - set(values)
     if unknown:
@@ -219,7 +288,7 @@ def default_params(config: Config, **overrides) -> Params:
         alpha_min=(0.0, 10.0), beta_av=(0.0, 20.0), alpha_u=(0.0, 10.0), av_decay=(0.0, 10.0),
         mu0=(0.0, None), beta_hat=(0.0, 2.0),
         switch_beta_full=(0.0, None), switch_beta_zero=(0.0, None), alpha_B=(0.0, 10.0), alpha_B_min=(0.0, 10.0), sigma_clean=(0.0, 10.0),
-        overclean=(1.0, 100.0),
+        overclean=(1.0, 100.0), eta_ohm=(0.0, None), eta_ambi=(0.0, None),
     )
     for name, (lo, hi) in checks.items():
         v = float(values[name])
@@ -232,6 +301,8 @@ def default_params(config: Config, **overrides) -> Params:
     if not values["switch_beta_zero"] > values["switch_beta_full"]:
         raise ValueError(f"Params.switch_beta_zero={values['switch_beta_zero']} must exceed "
                          f"Params.switch_beta_full={values['switch_beta_full']}")
+    if not np.isfinite(float(values["eta_hall"])):
+        raise ValueError(f"Params.eta_hall={float(values['eta_hall'])!r} must be finite")
     if values["alpha_B_min"] > values["alpha_B"]:
         raise ValueError(f"Params.alpha_B_min={values['alpha_B_min']} exceeds Params.alpha_B={values['alpha_B']}")
     return Params(**{k: jnp.asarray(v, dtype=jnp.float64) for k, v in values.items()})

@@ -8,7 +8,22 @@ Step (Price et al. 2018 §2.3.1; rates that depend on velocity use the predicted
     a^{n+1} = a(x^{n+1}, v*, u*, α*)
     v^{n+1} = v^{n+½} + ½Δt a^{n+1}
 
-Time step: Δt = min_a min(C_cour h_a/v_sig,a, C_force sqrt(h_a/|a_a|)).
+Time step: Δt = min_a min(C_cour h_a/v_sig,a, C_force sqrt(h_a/|a_a|)), and with non-ideal
+MHD the diffusion and Hall limits of ``physics.nonideal.timestep``.
+
+Super-time-stepping (``Config.sts_substeps`` = N_max > 0): the Ohmic and ambipolar
+terms are left out of the force evaluation and integrated, operator-split, by one
+Alexiades et al. (1996) cycle of N ≤ N_max forward-Euler sub-steps per step, applied
+to the half-kicked field and internal energy after the drift, at the new positions and
+density (solved once, shared with the force evaluation):
+
+    K(Δt/2) · drift · D(Δt) · K(Δt/2)
+
+— a Strang splitting of the field and u between the kicks (everything else) and the
+diffusion D, whose cycle covers exactly Δt (the fewest N with S(N, ν) Δt_expl ≥ Δt,
+then τ_j scaled to sum to Δt; ``physics.nonideal``).  D acts at the drifted positions
+(first order in v·∇ of the operator); the STS cycle itself is first order in time.
+``Carry.n_sts`` counts the sub-steps (each two neighbour passes, no density solve).
 
 Each step is checked; a step that produces non-finite values, negative u or ρ, an
 unconverged h, a neighbour-list overflow or a stale list, or a time step below
@@ -19,9 +34,11 @@ the last good state: nothing is lost) and raises ``SimulationError`` for the res
 """
 from __future__ import annotations
 
+import math
 import time as _time
 from dataclasses import dataclass, field
 from functools import partial
+from pathlib import Path
 
 import equinox as eqx
 import jax
@@ -31,8 +48,8 @@ import numpy as np
 from .config import Config, Params
 from .density import solve_density
 from .neighbours import NeighbourList, NeighbourSearch
-from .physics import mhd
-from .rates import Fluid, Rates, compute_rates, fluid_state
+from .physics import mhd, nonideal
+from .rates import Fluid, Rates, compute_rates, fluid_state, nonideal_diffusion_rates
 from .scene import Scene
 from .state import State
 
@@ -74,6 +91,8 @@ class Carry(eqx.Module):
     status: Status
     n_steps: jnp.ndarray    # steps taken
     n_builds: jnp.ndarray   # neighbour-list rebuilds inside the scan
+    # super-time-stepping sub-steps taken (0 without STS; not in snapshots: a restart counts from 0)
+    n_sts: jnp.ndarray = eqx.field(default_factory=lambda: jnp.asarray(0, jnp.int32))
 
 
 class SimulationError(RuntimeError):
@@ -92,30 +111,79 @@ def neighbour_search(config: Config) -> NeighbourSearch:
                            skin=config.neighbour_skin, backend=config.neighbour_backend)
 
 
-def timestep(fluid: Fluid, rates: Rates, config: Config):
-    """Δt = min_a min(C_cour h_a/v_sig,a, C_force sqrt(h_a/|a_a|))."""
+def timestep(fluid: Fluid, rates: Rates, config: Config, eta=None):
+    """Δt = min_a min(C_cour h_a/v_sig,a, C_force sqrt(h_a/|a_a|)), and with non-ideal MHD
+    (``eta`` = (η_O, η_A, η_H) per particle) the limits of ``physics.nonideal.timestep``:
+    C_eta h²/(η_O + η_A) (× S(N_max, ν) with super-time-stepping), C_hall h²/|η_H|."""
     dt_cour = config.C_cour * fluid.h / rates.vsig
     a2 = jnp.sum(rates.dvdt * rates.dvdt, axis=1)
     dt_force = config.C_force * jnp.sqrt(fluid.h / jnp.sqrt(jnp.where(a2 > 0, a2, 1.0)))
     dt_force = jnp.where(a2 > 0, dt_force, jnp.inf)
-    return jnp.minimum(jnp.min(dt_cour), jnp.min(dt_force))
+    dt = jnp.minimum(jnp.min(dt_cour), jnp.min(dt_force))
+    if config.nonideal and eta is not None:
+        dt = jnp.minimum(dt, nonideal.timestep(fluid.h, eta, config))
+    return dt
+
+
+def _next_dt(fluid: Fluid, rates: Rates, u, config: Config, params: Params):
+    eta = nonideal.coefficients(fluid.rho, u, fluid.B, params, config) if config.nonideal else None
+    return timestep(fluid, rates, config, eta)
+
+
+def locate(x, h_guess, m, nl: NeighbourList, config: Config, params: Params, batch_axis=None):
+    """Neighbour update and density/h solve at positions ``x``: (nl, dens, stale, rebuilt).
+
+    ``batch_axis``: the name of an enclosing ``vmap`` axis (``ensemble.py``); the rebuild
+    decision is then shared by the batch (any member's need rebuilds every member's list),
+    which keeps the ``lax.cond`` a cond instead of a select that rebuilds every step."""
+    search = neighbour_search(config)
+    xs, hs = jax.lax.stop_gradient(x), jax.lax.stop_gradient(h_guess)
+    # rebuild now if the list could not cover h growing by h_margin during the solve
+    rebuild = search.needs_rebuild(xs, hs * (1.0 + config.h_margin), nl)
+    if batch_axis is not None:
+        rebuild = jax.lax.psum(rebuild.astype(jnp.int32), batch_axis) > 0
+    nl = jax.lax.cond(rebuild, lambda: search.build(xs, hs, nl), lambda: nl)
+    dens = solve_density(h_guess, m, params.hfact, x, nl.idx, config.box, config.kernel_fn,
+                         config.ndim, config.h_tol, config.h_max_iter)
+    stale = search.needs_rebuild(xs, jax.lax.stop_gradient(dens.h), nl)
+    return nl, dens, stale, rebuild
+
+
+def sts_cycle(w, u, dt, dens, m, x, nl_idx, config: Config, params: Params):
+    """One super-time-stepping cycle (Alexiades et al. 1996) of the Ohmic and ambipolar
+    terms over ``dt`` at fixed positions and density: N ≤ Config.sts_substeps forward-Euler
+    sub-steps τ_j (``physics.nonideal``) of the field variable ``w`` (B/ρ or B) and of u
+    (the heating; u is unchanged with the isothermal EOS).  Returns (w, u, N).
+    Traceable and differentiable (a static loop of Config.sts_substeps slots, the unused
+    ones skipped by ``lax.cond``)."""
+    adiabatic = config.eos == "adiabatic"
+    B0 = mhd.to_physical(w, dens.rho, config.induction)
+    eta_O, eta_A, _ = nonideal.coefficients(dens.rho, u, B0, params, config)
+    dt_expl = jnp.min(nonideal.explicit_diffusion_timestep(dens.h, eta_O + eta_A, config))
+    n, dt_e = nonideal.sts_cycle_plan(dt, dt_expl, config.sts_substeps, config.sts_nu)
+
+    def substep(j, wu):
+        def go(wu):
+            w, u = wu
+            fluid = fluid_state(u, w, dens, config, params)
+            dB, du = nonideal_diffusion_rates(u, m, x, nl_idx, fluid, config, params)
+            tau = nonideal.sts_substep(j + 1, n, dt_e, config.sts_nu)
+            w = w + tau * mhd.to_evolved(dB, dens.rho, config.induction)  # dB/ρ at fixed ρ for B/ρ
+            return (w, u + tau * du) if adiabatic else (w, u)
+        return jax.lax.cond(j < n, go, lambda wu: wu, wu)
+
+    w, u = jax.lax.fori_loop(0, config.sts_substeps, substep, (w, u))
+    return w, u, n
 
 
 def evaluate(x, v, u, alpha, alpha_B, field, psi, h_guess, m, nl: NeighbourList, config: Config,
-             params: Params, field_is_physical: bool = False):
+             params: Params, field_is_physical: bool = False, batch_axis=None):
     """Neighbour update, density/h solve and rates at one (predicted) state.
 
     ``field`` is the evolved field variable (B/ρ or B), or the physical B if
     ``field_is_physical`` (at the start, before ρ is known); ``psi`` is ψ/c_h.
     """
-    search = neighbour_search(config)
-    xs, hs = jax.lax.stop_gradient(x), jax.lax.stop_gradient(h_guess)
-    # rebuild now if the list could not cover h growing by h_margin during the solve
-    rebuild = search.needs_rebuild(xs, hs * (1.0 + config.h_margin), nl)
-    nl = jax.lax.cond(rebuild, lambda: search.build(xs, hs, nl), lambda: nl)
-    dens = solve_density(h_guess, m, params.hfact, x, nl.idx, config.box, config.kernel_fn,
-                         config.ndim, config.h_tol, config.h_max_iter)
-    stale = search.needs_rebuild(xs, jax.lax.stop_gradient(dens.h), nl)
+    nl, dens, stale, rebuild = locate(x, h_guess, m, nl, config, params, batch_axis)
     w = mhd.to_evolved(field, dens.rho, config.induction) if field_is_physical else field
     fluid = fluid_state(u, w, dens, config, params)
     rates = compute_rates(v, u, alpha, alpha_B, psi, m, x, nl.idx, fluid, config, params)
@@ -152,23 +220,24 @@ def _check(state: State, fluid: Fluid, rates: Rates, dens, nl, stale, dt, dt_min
     return _status(code, step, t_last, particle, value)
 
 
-def start(state: State, params: Params, config: Config, nl: NeighbourList) -> Carry:
+def start(state: State, params: Params, config: Config, nl: NeighbourList, batch_axis=None) -> Carry:
     """Derived quantities, rates and the first Δt at ``state`` (traceable)."""
     nl, dens, fluid, rates, stale, _ = evaluate(state.x, state.v, state.u, state.alpha, state.alpha_B,
                                                 state.B, state.psi, state.h, state.m, nl, config, params,
-                                                field_is_physical=True)
+                                                field_is_physical=True, batch_axis=batch_axis)
     state = eqx.tree_at(lambda s: s.h, state, dens.h)
-    dt = timestep(fluid, rates, config)
+    dt = _next_dt(fluid, rates, state.u, config, params)
     status = _check(state, fluid, rates, dens, nl, stale, dt, 0.0, 0, state.time)
     return Carry(state=state, fluid=fluid, rates=rates, dt=dt, nl=nl, status=status,
                  n_steps=jnp.asarray(0, jnp.int32), n_builds=jnp.asarray(0, jnp.int32))
 
 
-def step(carry: Carry, params: Params, config: Config, t_end, dt_min) -> Carry:
-    """One KDK step; a failed step returns the old carry with its Status set."""
+def step(carry: Carry, params: Params, config: Config, t_end, dt_min, batch_axis=None) -> Carry:
+    """One KDK step; a failed step returns the old carry with its Status set
+    (``batch_axis``: see ``locate``)."""
     s, r = carry.state, carry.rates
     d = config.ndim
-    dt = jnp.minimum(carry.dt, t_end - s.time)
+    dt = jnp.minimum(carry.dt, jnp.asarray(t_end, s.time.dtype) - s.time)  # keep float32 runs float32
     v_half = s.v + 0.5 * dt * r.dvdt
     u_half = s.u + 0.5 * dt * r.dudt
     al_half = s.alpha + 0.5 * dt * r.dalphadt
@@ -182,40 +251,77 @@ def step(carry: Carry, params: Params, config: Config, t_end, dt_min) -> Carry:
     psi_half = s.psi + 0.5 * dt * r.dpsidt
     w_pred, psi_pred = w_half + 0.5 * dt * r.dwdt, psi_half + 0.5 * dt * r.dpsidt
 
-    nl, dens, fluid, rates, stale, rebuilt = evaluate(x_new, v_pred, u_pred, al_pred, aB_pred, w_pred,
-                                                      psi_pred, s.h, s.m, carry.nl, config, params)
+    if config.sts_substeps > 0:   # K(Δt/2) · drift · D(Δt) · K(Δt/2): module docstring
+        nl, dens, stale, rebuilt = locate(x_new, s.h, s.m, carry.nl, config, params, batch_axis)
+        w_half, u_half, n_sub = sts_cycle(w_half, u_half, dt, dens, s.m, x_new, nl.idx, config, params)
+        w_pred, u_pred = w_half + 0.5 * dt * r.dwdt, u_half + 0.5 * dt * r.dudt
+        fluid = fluid_state(u_pred, w_pred, dens, config, params)
+        rates = compute_rates(v_pred, u_pred, al_pred, aB_pred, psi_pred, s.m, x_new, nl.idx, fluid, config, params)
+    else:
+        nl, dens, fluid, rates, stale, rebuilt = evaluate(x_new, v_pred, u_pred, al_pred, aB_pred, w_pred,
+                                                          psi_pred, s.h, s.m, carry.nl, config, params,
+                                                          batch_axis=batch_axis)
+        n_sub = 0
     w_new = w_half + 0.5 * dt * rates.dwdt
     new_state = eqx.tree_at(
         lambda q: (q.x, q.v, q.u, q.alpha, q.alpha_B, q.B, q.psi, q.h, q.time), s,
         (x_new, v_half + 0.5 * dt * rates.dvdt, u_half + 0.5 * dt * rates.dudt,
          al_half + 0.5 * dt * rates.dalphadt, aB_half + 0.5 * dt * rates.dalphaBdt, mhd.to_physical(w_new, dens.rho, config.induction),
          psi_half + 0.5 * dt * rates.dpsidt, dens.h, s.time + dt))
-    dt_next = timestep(fluid, rates, config)
+    dt_next = _next_dt(fluid, rates, new_state.u, config, params)
     status = _check(new_state, fluid, rates, dens, nl, stale, dt_next, dt_min,
                     carry.n_steps + 1, s.time)
     new = Carry(state=new_state, fluid=fluid, rates=rates, dt=dt_next, nl=nl, status=status,
-                n_steps=carry.n_steps + 1, n_builds=carry.n_builds + rebuilt.astype(jnp.int32))
+                n_steps=carry.n_steps + 1, n_builds=carry.n_builds + rebuilt.astype(jnp.int32),
+                n_sts=carry.n_sts + n_sub)
     ok = status.code == OK
     kept = eqx.tree_at(lambda c: c.status, carry, status)
     return jax.tree.map(lambda a, b: jnp.where(ok, a, b), new, kept)
 
 
-def _scan_steps(carry, params, config, n_steps, t_end, dt_min, checkpoint):
+CHECKPOINTS = (False, True, "step", "nested")
+
+
+def _scan_steps(carry, params, config, n_steps, t_end, dt_min, checkpoint, batch_axis=None, observe=None):
+    """``n_steps`` steps by ``lax.scan``; returns (carry, observe(carry) after each step, or None).
+
+    ``checkpoint`` (reverse-mode memory): False stores every step's residuals (memory
+    ∝ n_steps × a step's intermediates); True or "step" stores only each step's input
+    carry and recomputes the step (memory ∝ n_steps × one carry, one more forward);
+    "nested" scans ⌈√n⌉-step segments, each checkpointed, of checkpointed steps
+    (Griewank's two-level scheme: memory ∝ 2√n carries, two more forwards).
+    """
+    if checkpoint not in CHECKPOINTS:
+        raise ValueError(f"checkpoint={checkpoint!r} is not allowed; choose one of {CHECKPOINTS}")
+
     def body(c, _):
         active = (c.status.code == OK) & (c.state.time < t_end)
-        c = jax.lax.cond(active, lambda c: step(c, params, config, t_end, dt_min), lambda c: c, c)
-        return c, None
+        c = jax.lax.cond(active, lambda c: step(c, params, config, t_end, dt_min, batch_axis), lambda c: c, c)
+        return c, None if observe is None else observe(c)
 
     if checkpoint:
         body = jax.checkpoint(body)
-    carry, _ = jax.lax.scan(body, carry, None, length=n_steps)
-    return carry
+    if checkpoint != "nested" or n_steps < 4:
+        return jax.lax.scan(body, carry, None, length=n_steps)
+    inner = math.isqrt(n_steps - 1) + 1                      # ⌈√n⌉
+    outer, rest = divmod(n_steps, inner)
+
+    @jax.checkpoint
+    def segment(c, _):
+        return jax.lax.scan(body, c, None, length=inner)
+
+    carry, obs = jax.lax.scan(segment, carry, None, length=outer)
+    obs = jax.tree.map(lambda a: a.reshape((outer * inner,) + a.shape[2:]), obs)
+    if rest:
+        carry, obs_rest = jax.lax.scan(body, carry, None, length=rest)
+        obs = jax.tree.map(lambda a, b: jnp.concatenate([a, b]), obs, obs_rest)
+    return carry, obs
 
 
 @partial(jax.jit, static_argnames=("config", "n_steps"))
 def advance(carry: Carry, params: Params, t_end, dt_min, config: Config, n_steps: int) -> Carry:
     """Up to ``n_steps`` steps, stopping at ``t_end`` (reached exactly) or at a failed check."""
-    return _scan_steps(carry, params, config, n_steps, t_end, dt_min, checkpoint=False)
+    return _scan_steps(carry, params, config, n_steps, t_end, dt_min, checkpoint=False)[0]
 
 
 def allocate_neighbours(state: State, config: Config, margin: float = 1.3) -> NeighbourList:
@@ -230,17 +336,21 @@ def allocate_neighbours(state: State, config: Config, margin: float = 1.3) -> Ne
 
 
 def run_steps(state: State, params: Params, config: Config, nl: NeighbourList, n_steps: int,
-              checkpoint: bool = False) -> Carry:
+              checkpoint: bool | str = False, batch_axis=None, observe=None):
     """Exactly ``n_steps`` steps from ``state`` (traceable: jit, grad, jvp, vmap).
 
     This is the path for gradients: start from ``prepare(scene).state`` (its h is
     converged, a good guess for the solve) and allocate ``nl`` beforehand with
     ``allocate_neighbours``.  The returned ``Carry.status`` tells whether every step
     passed its checks (a failed step freezes the run at the last good state).
-    ``checkpoint=True`` rematerialises each step in reverse mode (less memory).
+    ``checkpoint=True`` (or "step") rematerialises each step in reverse mode, "nested"
+    also segments of ⌈√n_steps⌉ steps (memory ∝ √n_steps; ``_scan_steps``).
+    ``batch_axis``: see ``locate`` (``ensemble.py``).  ``observe(carry)``: a pytree
+    recorded after every step; then (carry, stacked observations) is returned.
     """
-    carry = start(state, params, config, nl)
-    return _scan_steps(carry, params, config, n_steps, jnp.inf, 0.0, checkpoint)
+    carry = start(state, params, config, nl, batch_axis)
+    carry, obs = _scan_steps(carry, params, config, n_steps, jnp.inf, 0.0, checkpoint, batch_axis, observe)
+    return carry if observe is None else (carry, obs)
 
 
 @dataclass
@@ -276,7 +386,7 @@ _start_jit = jax.jit(start, static_argnames=("config",))
 
 def run(scene: Scene, t_end: float, *, chunk_steps: int = 50, max_steps: int = 1_000_000,
         dt_min: float | None = None, progress: bool = False, snapshot_times=(), out_dir=None,
-        on_chunk=None) -> RunResult:
+        on_chunk=None, initial: Carry | None = None, first_snapshot: int = 0) -> RunResult:
     """Run ``scene`` to ``t_end`` in jitted chunks of ``chunk_steps`` steps.
 
     Between chunks: neighbour-list overflow is fixed by reallocating and continuing
@@ -284,6 +394,9 @@ def run(scene: Scene, t_end: float, *, chunk_steps: int = 50, max_steps: int = 1
     (the last good state is written to ``out_dir`` if given); snapshots are written
     at ``snapshot_times`` (reached exactly); ``on_chunk(carry)`` is called; a tqdm
     progress bar shows time, step, Δt and particles per second if ``progress``.
+    ``initial``: a Carry at ``scene.state`` to continue from instead of ``prepare(scene)``
+    (see ``restart``); then no snapshot is written at the start, and the intermediate ones
+    are numbered from ``first_snapshot``.
     """
     from . import diagnostics, io
 
@@ -292,13 +405,13 @@ def run(scene: Scene, t_end: float, *, chunk_steps: int = 50, max_steps: int = 1
     if not isinstance(chunk_steps, int) or chunk_steps < 1:
         raise ValueError(f"run: chunk_steps={chunk_steps!r} must be a positive int")
     t0 = _time.perf_counter()
-    carry = prepare(scene)
+    carry = prepare(scene) if initial is None else initial
     if dt_min is None:
         dt_min = 1e-10 * float(carry.dt)
-    targets = sorted(float(t) for t in snapshot_times if float(scene.state.time) < float(t) < t_end) + [t_end]
+    targets = sorted(float(t) for t in snapshot_times if float(scene.state.time) < float(t) < t_end) + [float(t_end)]
     result = RunResult(carry=carry)
-    if out_dir is not None and snapshot_times:
-        result.snapshots.append(io.write_snapshot(io.snapshot_path(out_dir, 0), carry, scene))
+    if out_dir is not None and snapshot_times and initial is None:
+        result.snapshots.append(io.write_snapshot(io.snapshot_path(out_dir, 0), carry, scene, dt_min))
     bar = None
     if progress:
         from tqdm.auto import tqdm
@@ -320,7 +433,7 @@ def run(scene: Scene, t_end: float, *, chunk_steps: int = 50, max_steps: int = 1
             if code != OK:
                 snap = None
                 if out_dir is not None:
-                    snap = io.write_snapshot(io.snapshot_path(out_dir, "last_good"), carry, scene)
+                    snap = io.write_snapshot(io.snapshot_path(out_dir, "last_good"), carry, scene, dt_min)
                 if bar is not None:
                     bar.close()
                 raise SimulationError(carry.status, carry.state, snap)
@@ -338,11 +451,33 @@ def run(scene: Scene, t_end: float, *, chunk_steps: int = 50, max_steps: int = 1
             if int(carry.n_steps) > max_steps:
                 raise RuntimeError(f"run: more than max_steps={max_steps} steps before t_end={t_end}")
         if out_dir is not None and target < t_end:
-            result.snapshots.append(io.write_snapshot(io.snapshot_path(out_dir, len(result.snapshots)), carry, scene))
+            path = io.snapshot_path(out_dir, first_snapshot + len(result.snapshots))
+            result.snapshots.append(io.write_snapshot(path, carry, scene, dt_min))
     if bar is not None:
         bar.close()
     if out_dir is not None:
-        result.snapshots.append(io.write_snapshot(io.snapshot_path(out_dir, "final"), carry, scene))
+        result.snapshots.append(io.write_snapshot(io.snapshot_path(out_dir, "final"), carry, scene, dt_min))
     result.carry = carry
     result.wall_time = _time.perf_counter() - t0
     return result
+
+
+def restart(path, t_end: float, **run_kwargs) -> RunResult:
+    """Continue the run that wrote snapshot ``path`` to ``t_end``.
+
+    The snapshot holds the Carry (state, derived quantities, the last rates, the next
+    Δt, the neighbour list's build data) and the run's ``dt_min`` (``io.restart``), so
+    ``run(scene, T, snapshot_times=[t_s], out_dir=d)`` and ``restart(snap at t_s, T)``
+    end in the same bits.  ``run_kwargs`` go to ``run`` (``snapshot_times``, ``out_dir``,
+    ``progress``, ...); snapshots written by the continued run are numbered after the
+    one restarted from when its name is ``snap_NNNNN.npz``.
+    """
+    import re
+
+    from . import io
+
+    scene, carry, dt_min = io.restart(path)
+    match = re.fullmatch(r"snap_(\d+)\.npz", Path(path).name)
+    run_kwargs.setdefault("dt_min", dt_min)
+    run_kwargs.setdefault("first_snapshot", int(match.group(1)) + 1 if match else 0)
+    return run(scene, t_end, initial=carry, **run_kwargs)

@@ -14,7 +14,7 @@ import jax.numpy as jnp
 from .config import Config, Params
 from .density import Density
 from .operators import dot, gather, neighbour_loop, safe_sqrt
-from .physics import conductivity, hydro, mhd, viscosity
+from .physics import conductivity, hydro, mhd, nonideal, viscosity
 from .physics.eos import pressure_and_sound_speed
 
 
@@ -76,6 +76,51 @@ def field_gradient_norm(m, x, nl_idx, fluid: Fluid, config: Config):
     return safe_sqrt(jnp.sum(G * G, axis=0)) / (fluid.omega * fluid.rho)
 
 
+def current_density(m, x, nl_idx, fluid: Fluid, config: Config, mu0):
+    """J_a = (∇×B)_a/μ0 by the difference curl (∇×B)_a = (1/(Ω_a ρ_a)) Σ_b m_b B_ab × r̂_ab F_ab(h_a),
+    component-major (3, N) (a separate pass, compiled only for non-ideal MHD: the outer
+    symmetric curl needs J of the neighbours; ``physics.nonideal``)."""
+    d, kernel = config.ndim, config.kernel_fn
+    B_t = fluid.B.T
+
+    def body(J, nb):
+        w = gather(m, nb.j) * kernel.dw_dr(nb.r, fluid.h, d)
+        return J + w * mhd.cross(B_t - gather(B_t, nb.j), mhd.pad3(nb.rhat))
+
+    J = neighbour_loop(x, nl_idx, config.box, body, jnp.zeros((3,) + m.shape, m.dtype))
+    return J / (fluid.omega * fluid.rho * mu0)
+
+
+def symmetric_curl(m, x, nl_idx, fluid: Fluid, E_t, config: Config):
+    """(∇×E)_a = ρ_a Σ_b m_b r̂_ab × [E_a F_ab(h_a)/(Ω_a ρ_a²) + E_b F_ab(h_b)/(Ω_b ρ_b²)], (3, N)
+    (the pass of the super-time-stepping sub-steps; ``compute_rates`` adds the same pair
+    term inside its main loop)."""
+    d, kernel = config.ndim, config.kernel_fn
+    h, om, rho = fluid.h, fluid.omega, fluid.rho
+
+    def body(C, nb):
+        g = lambda a: gather(a, nb.j)
+        ca = kernel.dw_dr(nb.r, h, d) / (om * rho * rho)
+        cb = kernel.dw_dr(nb.r, g(h), d) / (g(om) * g(rho) * g(rho))
+        return C + g(m) * mhd.cross(mhd.pad3(nb.rhat), E_t * ca + g(E_t) * cb)
+
+    return rho * neighbour_loop(x, nl_idx, config.box, body, jnp.zeros((3,) + m.shape, m.dtype))
+
+
+def nonideal_diffusion_rates(u, m, x, nl_idx, fluid: Fluid, config: Config, params: Params):
+    """dB/dt (N, 3) and du/dt (N,) of the Ohmic and ambipolar terms alone at ``fluid``
+    (positions, ρ, h, Ω fixed; B = ``fluid.B``): two neighbour passes, the current
+    density and the symmetric curl (one super-time-stepping sub-step)."""
+    terms = tuple(t for t in config.nonideal if t in nonideal.DIFFUSIVE)
+    eta = nonideal.coefficients(fluid.rho, u, fluid.B, params, config)
+    J_t = current_density(m, x, nl_idx, fluid, config, params.mu0)
+    B_t = fluid.B.T
+    E_t = nonideal.electric_field(J_t, B_t, eta, params.mu0, terms)
+    dB = -symmetric_curl(m, x, nl_idx, fluid, E_t, config).T
+    du = nonideal.heating(J_t, B_t, eta, params.mu0, fluid.rho, terms)
+    return dB, du
+
+
 def compute_rates(v, u, alpha, alpha_B, psi, m, x, nl_idx, fluid: Fluid, config: Config,
                   params: Params) -> Rates:
     """All rates at one state; ``v``, ``u``, ``alpha``, ``alpha_B``, ``psi`` (= ψ/c_h) are
@@ -103,6 +148,16 @@ def compute_rates(v, u, alpha, alpha_B, psi, m, x, nl_idx, fluid: Fluid, config:
                                            fluid.B, params.alpha_B)
     if per_particle_alpha_B:
         aBvf_a = alpha_B * vf_a    # α_B,a v_f,a, shared by the pair speed ½(α_B,a v_f,a + α_B,b v_f,b)
+    # non-ideal MHD (physics.nonideal): J by the difference curl (an extra pass), E per
+    # particle, -∇×E by the symmetric curl in the main loop; with super-time-stepping the
+    # Ohmic/ambipolar terms are integrated by integrate.step's STS cycle instead
+    ni_terms = config.nonideal if is_mhd else ()
+    if config.sts_substeps > 0:
+        ni_terms = tuple(t for t in ni_terms if t not in nonideal.DIFFUSIVE)
+    if ni_terms:
+        eta = nonideal.coefficients(rho_a, u, fluid.B, params, config)
+        J_t = current_density(m, x, nl_idx, fluid, config, mu0)
+        E_t = nonideal.electric_field(J_t, B_t, eta, mu0, ni_terms)
 
     def body(c, nb):
         c = dict(c)
@@ -155,6 +210,8 @@ def compute_rates(v, u, alpha, alpha_B, psi, m, x, nl_idx, fluid: Fluid, config:
                 c["du"] = c["du"] + mhd.resistive_heating(m_b, res, B_ab, mu0)
             if clean:
                 c["gradpsi"] = c["gradpsi"] + (m_b * (psi_phys * ca + g(psi_phys) * cb)) * nb.rhat
+            if ni_terms:   # symmetric curl of E (standard 1/ρ², conjugate to the difference curl)
+                c["curlE"] = c["curlE"] + m_b * mhd.cross(mhd.pad3(nb.rhat), E_t * ca + g(E_t) * cb)
         c["dv"] = c["dv"] + m_b * dv
         if adiabatic:
             du = gas_a * ca_f * vdotr
@@ -178,6 +235,8 @@ def compute_rates(v, u, alpha, alpha_B, psi, m, x, nl_idx, fluid: Fluid, config:
             init["curlB"] = jnp.zeros((3, n), m.dtype)
         if clean:
             init["gradpsi"] = jnp.zeros((d, n), m.dtype)
+        if ni_terms:
+            init["curlE"] = jnp.zeros((3, n), m.dtype)
     c = neighbour_loop(x, nl_idx, config.box, body, init)
 
     dvdt = c["dv"].T
@@ -213,6 +272,10 @@ def compute_rates(v, u, alpha, alpha_B, psi, m, x, nl_idx, fluid: Fluid, config:
             dw = dw + v * (divB * to_w)[:, None]
         if resist:
             dw = dw + c["dB_res"].T * (rho_a * to_w)[:, None]
+        if ni_terms:   # dB/dt = -∇×E; heating E·J/ρ ≥ 0 of Ohmic and ambipolar (Hall: none)
+            dw = dw - c["curlE"].T * (rho_a * to_w)[:, None]
+            if adiabatic:
+                dudt = dudt + nonideal.heating(J_t, B_t, eta, mu0, rho_a, ni_terms)
         if clean:
             grad_psi = jnp.pad((c["gradpsi"] * rho_a).T, ((0, 0), (0, 3 - d)))
             dw = dw - grad_psi * to_w[:, None]
