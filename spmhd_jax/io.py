@@ -1,10 +1,22 @@
 """Snapshots: one ``.npz`` format with a JSON ``meta`` entry, written atomically.
 
 Arrays: ``x`` (N×d), ``v`` (N×3), ``B`` (N×3), ``rho``, ``u``, ``P``, ``h``, ``m``,
-``psi`` (zeros without cleaning), ``alpha``, ``alpha_B``, ``time``; ``meta`` is a JSON string with
-the Config, the Params and the setup's metadata.  Files are written to a temporary
-file in the same folder, fsynced, then renamed over the target, so a crash never
-leaves a half-written snapshot.
+``psi`` (zeros without cleaning), ``alpha``, ``alpha_B``, ``time``, ``version``; ``meta`` is a
+JSON string with the Config, the Params, the setup's metadata, the step count and the
+run's ``dt_min``.  Restart data (everything the next leapfrog step reads that is not in
+the State): ``fluid.*`` (the derived quantities, ρ, Ω, P, c_s, … at the state),
+``rates.*`` (the accelerations and rates of the last force evaluation, made at the
+*predicted* velocities, so they cannot be recomputed from the State), ``dt`` (the next
+time step), ``n_steps``, ``n_builds`` and the neighbour list's build positions and
+smoothing lengths ``nl.x_build``, ``nl.h_build`` with its capacity ``nl.capacity``
+(the native backend rebuilds the same rows from them).  ``restart`` turns these back
+into a Carry, so a run continued from a snapshot is bit-for-bit the run that wrote it.
+
+Files are written to a temporary file in the same folder, fsynced, then renamed over
+the target (``os.replace``), so a crash never leaves a half-written snapshot under
+the final name and never damages the previous one.  ``load_snapshot`` checks the
+format version, that every field is present, its shape and that it is finite, and
+raises ``ValueError`` naming the field.
 """
 from __future__ import annotations
 
@@ -18,8 +30,16 @@ import numpy as np
 
 from .box import Box
 from .config import Config
+from .rates import Fluid, Rates
 
+FORMAT_VERSION = 2
 ARRAYS = ("x", "v", "B", "rho", "u", "P", "h", "m", "psi", "alpha", "alpha_B")
+_FLUID = tuple(Fluid.__dataclass_fields__)   # the restart data follows the Carry's classes
+_RATES = tuple(Rates.__dataclass_fields__)
+_VECTORS = ("v", "B", "fluid.B", "rates.dvdt", "rates.dwdt")
+RESTART_ARRAYS = (tuple(f"fluid.{k}" for k in _FLUID) + tuple(f"rates.{k}" for k in _RATES)
+                  + ("dt", "n_steps", "n_builds", "nl.x_build", "nl.h_build", "nl.capacity"))
+_SCALARS = ("time", "version", "dt", "n_steps", "n_builds", "nl.capacity")
 
 
 def snapshot_path(out_dir, index) -> Path:
@@ -53,21 +73,32 @@ def _jsonable(obj):
     return obj
 
 
-def write_snapshot(path, carry, scene) -> str:
-    """Write the carry's state (with ρ and P) atomically to ``path``; returns the path."""
+def _write_npz(fh, arrays: dict) -> None:
+    np.savez(fh, **arrays)
+
+
+def write_snapshot(path, carry, scene, dt_min: float = 0.0) -> str:
+    """Write the carry (state, ρ, P and the restart data) atomically to ``path``; returns
+    the path.  ``dt_min`` is the run's collapse threshold, kept for ``restart``."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     s, f = carry.state, carry.fluid
     arrays = dict(x=s.x, v=s.v, B=s.B, rho=f.rho, u=s.u, P=f.P, h=s.h, m=s.m, psi=s.psi, alpha=s.alpha,
-                  alpha_B=s.alpha_B)
+                  alpha_B=s.alpha_B, time=s.time, version=FORMAT_VERSION)
+    arrays |= {f"fluid.{k}": getattr(carry.fluid, k) for k in _FLUID}
+    arrays |= {f"rates.{k}": getattr(carry.rates, k) for k in _RATES}
+    arrays |= {"dt": carry.dt, "n_steps": carry.n_steps, "n_builds": carry.n_builds,
+               "nl.x_build": carry.nl.x_build, "nl.h_build": carry.nl.h_build,
+               "nl.capacity": carry.nl.capacity}
     arrays = {k: np.asarray(v) for k, v in arrays.items()}
     params = {k: float(getattr(scene.params, k)) for k in scene.params.__dataclass_fields__}
     meta = dict(config=config_to_dict(scene.config), params=params, setup=_jsonable(scene.meta),
-                step=int(carry.n_steps))
+                step=int(carry.n_steps), dt_min=float(dt_min))
+    arrays["meta"] = np.asarray(json.dumps(meta))
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".tmp_", suffix=".npz")
     try:
         with os.fdopen(fd, "wb") as fh:
-            np.savez(fh, time=np.asarray(float(s.time)), meta=np.asarray(json.dumps(meta)), **arrays)
+            _write_npz(fh, arrays)
             fh.flush()
             os.fsync(fh.fileno())
         os.replace(tmp, path)
@@ -78,28 +109,151 @@ def write_snapshot(path, carry, scene) -> str:
     return str(path)
 
 
+def _expected_shape(key, n, d):
+    if key in _SCALARS:
+        return ()
+    if key in ("x", "nl.x_build"):
+        return (n, d)
+    if key in _VECTORS:
+        return (n, 3)
+    if key in ARRAYS or key == "nl.h_build":
+        return (n,)
+    return None  # another per-particle field of Fluid or Rates: (N,) or (N, k)
+
+
 def load_snapshot(path) -> dict:
-    """Read a snapshot, checking that every field is present with consistent shapes.
+    """Read and validate a snapshot: the format version, every field of ``ARRAYS`` (and
+    of ``RESTART_ARRAYS`` where any is present) with its shape (N from ``m``, d from
+    ``x``) and finite values; a failure raises ``ValueError`` naming the field.
 
     Returns a dict of numpy arrays plus ``time`` (float) and ``meta`` (dict).
     """
     path = Path(path)
     if not path.exists():
         raise FileNotFoundError(f"snapshot {path} does not exist")
-    with np.load(path, allow_pickle=False) as data:
-        missing = [k for k in ARRAYS + ("time", "meta") if k not in data.files]
+    try:
+        data = np.load(path, allow_pickle=False)
+    except Exception as err:  # truncated or not an npz file at all
+        raise ValueError(f"snapshot {path}: not a readable .npz file ({err})") from None
+    with data:
+        if "version" not in data.files:
+            raise ValueError(f"snapshot {path}: missing field version (written before format "
+                             f"{FORMAT_VERSION}, or not a spmhd-jax snapshot)")
+        version = data["version"]
+        if version.shape != () or int(version) != FORMAT_VERSION:
+            raise ValueError(f"snapshot {path}: field version is {version.tolist()!r}; this code reads "
+                             f"format {FORMAT_VERSION}")
+        restart = any(k in data.files for k in RESTART_ARRAYS)
+        want = ARRAYS + ("time", "meta") + (RESTART_ARRAYS if restart else ())
+        missing = [k for k in want if k not in data.files]
         if missing:
             raise ValueError(f"snapshot {path}: missing field(s) {missing}")
-        out = {k: np.array(data[k]) for k in ARRAYS}
-        out["time"] = float(data["time"])
-        out["meta"] = json.loads(str(data["meta"]))
-    n = out["m"].shape[0]
-    expect = dict(x=(n, None), v=(n, 3), B=(n, 3))
-    for k in ARRAYS:
-        shape = out[k].shape
-        want = expect.get(k, (n,))
-        if len(shape) != len(want) or any(w is not None and w != s for w, s in zip(want, shape)):
-            raise ValueError(f"snapshot {path}: field {k} has shape {shape}, expected {want} (N={n})")
-    if not 1 <= out["x"].shape[1] <= 3:
-        raise ValueError(f"snapshot {path}: x has {out['x'].shape[1]} components, expected 1..3")
+        out = {k: np.array(data[k]) for k in want}
+    try:
+        out["meta"] = json.loads(str(out["meta"]))
+    except json.JSONDecodeError as err:
+        raise ValueError(f"snapshot {path}: field meta is not valid JSON ({err})") from None
+    if out["x"].ndim != 2 or not 1 <= out["x"].shape[1] <= 3:
+        raise ValueError(f"snapshot {path}: field x has shape {out['x'].shape}, expected (N, d) with d in 1..3")
+    if out["m"].ndim != 1:
+        raise ValueError(f"snapshot {path}: field m has shape {out['m'].shape}, expected (N,)")
+    n, d = out["m"].shape[0], out["x"].shape[1]
+    for k in want:
+        if k == "meta":
+            continue
+        shape, expect = out[k].shape, _expected_shape(k, n, d)
+        if expect is None and len(shape) in (1, 2) and shape[0] == n:
+            expect = shape
+        if shape != expect:
+            raise ValueError(f"snapshot {path}: field {k} has shape {shape}, expected {expect or '(N,) or (N, k)'} (N={n}, d={d})")
+        if not np.all(np.isfinite(out[k])):
+            bad = int(np.argmax(~np.isfinite(out[k]).reshape(n, -1).all(axis=1))) if shape else -1
+            where = f" (first at particle {bad})" if shape else ""
+            raise ValueError(f"snapshot {path}: field {k} has non-finite values{where}")
+    out["time"] = float(out["time"])
     return out
+
+
+def snapshot_arrays(snap, scene=None) -> dict:
+    """Per-particle numpy arrays (x, v, B, rho, u, h, m and where present P, psi, alpha,
+    alpha_B, divB) with ``time``, ``kernel``, ``hfact``, ``gamma`` and ``box`` (None where
+    unknown) from a snapshot dict (``load_snapshot``), a snapshot path, or a RunResult
+    (the plots and the sarracen export take any of these).  A RunResult does not carry
+    its Config: pass its ``scene`` for the kernel, h_fact, γ and box."""
+    if isinstance(snap, (str, Path)):
+        snap = load_snapshot(snap)
+    if hasattr(snap, "carry"):
+        c = snap.carry
+        s, f = c.state, c.fluid
+        out = dict(x=s.x, v=s.v, B=s.B, rho=f.rho, P=f.P, u=s.u, h=s.h, m=s.m, psi=s.psi, alpha=s.alpha,
+                   alpha_B=s.alpha_B, divB=c.rates.divB)
+        out = {k: np.asarray(v) for k, v in out.items()}
+        out["time"] = float(s.time)
+        out["kernel"] = None if scene is None else scene.config.kernel
+        out["hfact"] = None if scene is None else float(scene.params.hfact)
+        out["gamma"] = None if scene is None else float(scene.params.gamma)
+        out["box"] = None if scene is None else scene.config.box
+        return out
+    if not isinstance(snap, dict):
+        raise ValueError(f"snapshot_arrays: expected a snapshot dict, path or RunResult, got {type(snap).__name__}")
+    missing = [k for k in ("x", "v", "B", "rho", "u", "h", "m") if k not in snap]
+    if missing:
+        raise ValueError(f"snapshot_arrays: the snapshot has no field(s) {missing}")
+    out = {k: np.asarray(snap[k]) for k in ("x", "v", "B", "rho", "u", "h", "m")}
+    for k in ("P", "psi", "alpha", "alpha_B"):
+        if k in snap:
+            out[k] = np.asarray(snap[k])
+    if "rates.divB" in snap:
+        out["divB"] = np.asarray(snap["rates.divB"])
+    meta = snap.get("meta", {})
+    out["time"] = float(snap.get("time", 0.0))
+    out["kernel"] = meta.get("config", {}).get("kernel")
+    out["hfact"] = meta.get("params", {}).get("hfact")
+    out["gamma"] = meta.get("params", {}).get("gamma")
+    box = meta.get("config", {}).get("box")
+    out["box"] = None if box is None else Box(tuple(box["lo"]), tuple(box["hi"]), tuple(box["periodic"]))
+    return out
+
+
+def restart(path):
+    """The Scene and the Carry stored in a snapshot, to continue its run bit for bit.
+
+    Returns ``(scene, carry, dt_min)``; ``integrate.restart`` runs on from them.  The
+    neighbour list is rebuilt from the stored build positions, smoothing lengths and
+    capacity (with the native backend these give the same rows, so the next steps are
+    identical; the jax-md backend's rows may come out in another order, which changes
+    the last bits of the sums).
+    """
+    import jax.numpy as jnp
+
+    from .config import default_params
+    from .integrate import OK, Carry, _status, neighbour_search
+    from .scene import Scene
+    from .state import State
+
+    snap = load_snapshot(path)
+    if "dt" not in snap:
+        raise ValueError(f"snapshot {path}: no restart data (missing field(s) {list(RESTART_ARRAYS)})")
+    meta = snap["meta"]
+    for key in ("config", "params", "dt_min"):
+        if key not in meta:
+            raise ValueError(f"snapshot {path}: field meta has no '{key}'")
+    config = config_from_dict(meta["config"])
+    if config.ndim != snap["x"].shape[1]:
+        raise ValueError(f"snapshot {path}: field x has {snap['x'].shape[1]} components but the "
+                         f"stored config's box has ndim={config.ndim}")
+    params = default_params(config, **meta["params"])
+    j = jnp.asarray
+    state = State(x=j(snap["x"]), v=j(snap["v"]), m=j(snap["m"]), u=j(snap["u"]), h=j(snap["h"]),
+                  alpha=j(snap["alpha"]), alpha_B=j(snap["alpha_B"]), B=j(snap["B"]), psi=j(snap["psi"]),
+                  time=j(np.asarray(snap["time"], snap["x"].dtype)))
+    fluid = Fluid(**{k: j(snap[f"fluid.{k}"]) for k in _FLUID})
+    rates = Rates(**{k: j(snap[f"rates.{k}"]) for k in _RATES})
+    search = neighbour_search(config)
+    x_build, h_build, capacity = snap["nl.x_build"], snap["nl.h_build"], int(snap["nl.capacity"])
+    nl = search.allocate(x_build, h_build, capacity=capacity)
+    n_steps = j(snap["n_steps"])
+    carry = Carry(state=state, fluid=fluid, rates=rates, dt=j(snap["dt"]), nl=nl,
+                  status=_status(OK, n_steps, state.time), n_steps=n_steps, n_builds=j(snap["n_builds"]))
+    scene = Scene(state=state, config=config, params=params, meta=meta.get("setup", {}))
+    return scene, carry, float(meta["dt_min"])

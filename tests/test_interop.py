@@ -1,0 +1,97 @@
+"""sarracen interoperability: snapshot → SarracenDataFrame → sarracen's render → State,
+and a Phantom dump (written by sarracen's writer) read back as initial conditions.
+
+Norm: every State field equal under np.array_equal (exact: the round trip copies
+float64 columns).  sarracen's numba render compiles on first use (about 7 s).
+"""
+import warnings
+
+import numpy as np
+import pytest
+
+sarracen = pytest.importorskip("sarracen")
+
+import matplotlib  # noqa: E402
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+
+from spmhd_jax import integrate, interop, io, setups  # noqa: E402
+
+FIELDS = ("x", "v", "m", "u", "h", "alpha", "alpha_B", "B", "psi", "time")
+
+
+def _assert_same_state(a, b):
+    for k in FIELDS:
+        assert np.array_equal(np.asarray(getattr(a, k)), np.asarray(getattr(b, k))), k
+
+
+@pytest.fixture(scope="module")
+def snapshot(tmp_path_factory):
+    scene = setups.make_scene("orszag-tang", ndim=2, nx=16)
+    carry = integrate.prepare(scene)
+    path = io.write_snapshot(tmp_path_factory.mktemp("snap") / "snap.npz", carry, scene)
+    return carry, io.load_snapshot(path)
+
+
+def test_round_trip_through_sarracen_and_its_render(snapshot, tmp_path):
+    """Columns and params as documented; sarracen renders the t = 0 Orszag-Tang maps
+    (64² pixels on the unit square) which, inside 12 pixels of the edges (sarracen
+    knows no periodic box), match the initial condition: max |ρ - 25/(36π)| measured
+    5.6e-4 (tolerance 1.5e-3), max |v_y - sin 2πx| 0.035 (the kernel smoothing of a
+    16-particle wavelength; tolerance 0.06); back to a State equal to the snapshot's."""
+    carry, snap = snapshot
+    sdf = interop.to_sarracen(snap)
+    assert {"x", "y", "vx", "vy", "vz", "Bx", "By", "Bz", "rho", "P", "u", "h", "psi", "divB"} <= set(sdf.columns)
+    assert "z" not in sdf.columns and "m" not in sdf.columns
+    assert sdf.params["mass"] == float(snap["m"][0]) and sdf.params["hfact"] == 1.2
+    assert sdf.params["kernel"] == "m4" and isinstance(sdf.kernel, sarracen.kernels.CubicSplineKernel)
+    xc = (np.arange(64) + 0.5) / 64
+    X, _ = np.meshgrid(xc, xc)
+    inner = (slice(12, 52), slice(12, 52))
+    fig, axes = plt.subplots(1, 2, figsize=(9, 4))
+    for ax, target, exact, tol in ((axes[0], "rho", 25 / (36 * np.pi), 1.5e-3),
+                                   (axes[1], "vy", np.sin(2 * np.pi * X), 0.06)):
+        sdf.render(target, ax=ax, x_pixels=64, y_pixels=64, xlim=(0, 1), ylim=(0, 1))
+        image = np.asarray(ax.images[0].get_array())
+        assert image.shape == (64, 64)
+        assert np.max(np.abs(image - exact)[inner]) < tol, target
+    fig.savefig(tmp_path / "sarracen_maps.png")
+    plt.close(fig)
+    _assert_same_state(interop.from_sarracen(sdf), carry.state)
+
+
+def test_unequal_masses_go_to_a_column_and_missing_fields_are_named(snapshot):
+    carry, snap = snapshot
+    snap = dict(snap, m=snap["m"] * np.linspace(1, 2, len(snap["m"])))
+    sdf = interop.to_sarracen(snap)
+    assert "m" in sdf.columns and "mass" not in sdf.params
+    np.testing.assert_array_equal(np.asarray(interop.from_sarracen(sdf).m), snap["m"])
+    with pytest.raises(ValueError, match=r"no column\(s\) \['h'\]"):
+        interop.from_sarracen(sdf.drop(columns=["h"]))
+    with pytest.raises(ValueError, match="no column 'u'"):
+        interop.from_sarracen(sdf.drop(columns=["u"]))
+    assert float(interop.from_sarracen(sdf.drop(columns=["u"]), u=2.0).u[0]) == 2.0
+    with pytest.raises(ValueError, match="no masses"):
+        interop.from_sarracen(sarracen.SarracenDataFrame({"x": [0.0, 1.0], "h": [1.0, 1.0], "u": [1.0, 1.0]}))
+    with pytest.raises(ValueError, match="snapshot_arrays: the snapshot has no field"):
+        interop.to_sarracen({"x": snap["x"]})
+
+
+def test_phantom_dump_as_initial_conditions(tmp_path):
+    """A 3D Orszag-Tang slab (16×16×6) → to_sarracen → sarracen.write_phantom →
+    interop.read_phantom: the same State (the mass travels as the header's massoftype);
+    ndim=2 keeps x and y.  No Phantom-written dump is available here, so the dump is
+    the one sarracen's writer makes (the same binary format its reader parses)."""
+    state = setups.make_scene("orszag-tang", ndim=3, nx=16, nz=6).state
+    snap = {k: np.asarray(getattr(state, k)) for k in ("x", "v", "B", "u", "h", "m", "psi", "alpha", "alpha_B")}
+    snap |= dict(rho=np.ones(state.n), time=0.0, psi=np.linspace(-1.0, 1.0, state.n))
+    expected = state.__class__(**{k: getattr(state, k) for k in state.__dataclass_fields__} | {"psi": snap["psi"]})
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message="params is missing 'udist'")
+        sarracen.write_phantom(str(tmp_path / "dump_00000"), interop.to_sarracen(snap))
+    _assert_same_state(interop.read_phantom(tmp_path / "dump_00000"), expected)
+    planar = interop.read_phantom(tmp_path / "dump_00000", ndim=2)
+    np.testing.assert_array_equal(np.asarray(planar.x), np.asarray(state.x)[:, :2])
+    with pytest.raises(FileNotFoundError):
+        interop.read_phantom(tmp_path / "missing_00000")
