@@ -29,6 +29,7 @@ BAD_CONFIG = [
     (dict(mhd_force="lorentz"), r"Config.mhd_force='lorentz'"),
     (dict(mhd_force="morris1996"), r"set tensile_correction=False"),
     (dict(gradient_form="arithmetic"), r"Config.gradient_form='arithmetic'"),
+    (dict(cleaning_speed="fast"), r"Config.cleaning_speed='fast'"),
 ]
 
 
@@ -110,6 +111,7 @@ def test_config_is_hashable_and_static():
     ("isolated-wave", dict(nx=33), r"isolated-wave: nx=33"),
     ("orszag-tang", dict(nz=3), r"orszag-tang: nz=3"),
     ("orszag-tang", dict(ndim=1), r"orszag-tang: ndim=1"),
+    ("orszag-tang", dict(lattice="hexagonal"), r"orszag-tang: lattice='hexagonal'"),
 ])
 def test_bad_mhd_setup(name, kwargs, message):
     with pytest.raises(ValueError, match=message):

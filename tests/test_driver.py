@@ -129,8 +129,10 @@ def test_run_rejects_bad_arguments_before_compiling():
         integrate.run(scene, 0.1, chunk_steps=0)
 
 
+@pytest.mark.slow
 def test_jaxmd_backend_gives_the_native_result():
-    """The same 2D run with both neighbour backends: identical physics to round-off."""
+    """The same 2D run with both neighbour backends: identical physics to round-off.
+    Slow (25 s); the lists themselves are compared in the default run (test_neighbours.py)."""
     runs = []
     for backend in ("native", "jaxmd"):
         scene = periodic_box_scene(ndim=2, n_per_axis=12, v_rms=0.3, neighbour_backend=backend)

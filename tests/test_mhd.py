@@ -115,8 +115,11 @@ def test_total_energy_error_converges_with_every_term_on():
     assert errs[0] > errs[1] > errs[2] and errs[2] < 3e-6, errs
 
 
+@pytest.mark.slow
 def test_gradient_of_mean_divb_error_wrt_sigma_matches_finite_differences():
-    """d <ε_divB>(10 steps)/dσ with cleaning, resistivity and the correction on (2D)."""
+    """d <ε_divB>(10 steps)/dσ with cleaning, resistivity and the correction on (2D).
+    Slow (30 s): the default run checks the same derivative, with jvp and three more
+    parameters, in tests/test_study.py::test_grad_and_jvp_match_fd_2d_mhd_cleaning_resistivity."""
     import jax
 
     scene = _mhd_scene(ndim=2, n=12, v_rms=0.2, dB=0.1)
