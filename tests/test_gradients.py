@@ -36,10 +36,12 @@ def _fd_check(f, params, name, eps, grads=None):
     return g, fd
 
 
+@pytest.mark.slow
 def test_grad_final_kinetic_energy_sod_1d():
     """d E_kin(20 steps)/dθ on the 1D Sod tube (switch + conductivity on) for θ = h_fact,
     α, γ from one reverse pass: agreement with central differences measured at
-    1e-8–1e-7 relative; asserted at 1e-5."""
+    1e-8–1e-7 relative; asserted at 1e-5.  Slow (30 s): in the default run the 1D
+    gradients are tests/test_nonideal.py's (η) and the Sod notebook's (α, h_fact)."""
     scene = setups.make_scene("shocktube", preset="sod", ndim=1, nx=40)
     f = _objective(scene)
     value, code = f(scene.params)

@@ -61,9 +61,11 @@ def test_sod_3d_thin_periodic_box_converges():
     assert errs[1] < 0.8 * errs[0], errs
 
 
+@pytest.mark.slow
 def test_sod_3d_default_hfact():
     """Phantom's default M4 h_fact = 1.2 in 3D (nx = 30, 9,720 particles): measured
-    L1(ρ) = 2.44e-2; transverse motion is lattice noise, small against the flow."""
+    L1(ρ) = 2.44e-2; transverse motion is lattice noise, small against the flow.
+    Slow (25 s; the default run keeps the 1D convergence test and 3D MHD conservation)."""
     errs, result, _ = _sod_l1(ndim=3, nx=30)
     assert errs["rho"] < 3.0e-2, errs
     v = np.asarray(result.state.v)
