@@ -8,8 +8,8 @@ project defaults):
 - ``brio-wu``: the Brio & Wu shock tube (γ = 5/3) to t = 0.1 against the grid-code
   reference in ``../shared/reference/brio_wu_gamma53_t0.1.npz``; the error is the mean of
   the L1 errors of ρ, v_x, v_y and B_y over -0.4 < x < 0.4 (the reference README's
-  norm), ``nx`` the number of particles across the left state [-0.5, 0] (2D: the
-  shock-tube setup's lattice with its default transverse extent).
+  norm), ``nx`` the number of particles across the left state (2D: 24 transverse
+  layers, so that every kernel's support fits in the periodic width).
 - ``alfven``: the travelling circularly polarised Alfvén wave (Tóth 2000) to t = 1
   against its exact solution (``setups.alfven_wave.l1_error``), ``nx`` particles per
   wavelength (2D: the wave inclined at atan 2 to the x axis).
@@ -50,7 +50,9 @@ def _scene(problem: str, kernel: str, nx: int, dtype: str, ndim: int):
     from spmhd_jax.scene import Scene
 
     if problem == "brio-wu":
-        scene = setups.make_scene("shocktube", preset="brio-wu", ndim=ndim, nx=nx, kernel=kernel)
+        # 24 transverse layers in 2D: wide enough for the M6 and Wendland C4 supports
+        extra = dict(transverse_layers=24) if ndim == 2 else {}
+        scene = setups.make_scene("shocktube", preset="brio-wu", ndim=ndim, nx=nx, kernel=kernel, **extra)
     else:
         scene = setups.make_scene("alfven-wave", ndim=ndim, nx=nx, kernel=kernel)
     dt_ = jnp.float32 if dtype == "float32" else jnp.float64

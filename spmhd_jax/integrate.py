@@ -408,7 +408,9 @@ def run(scene: Scene, t_end: float, *, chunk_steps: int = 50, max_steps: int = 1
     carry = prepare(scene) if initial is None else initial
     if dt_min is None:
         dt_min = 1e-10 * float(carry.dt)
-    targets = sorted(float(t) for t in snapshot_times if float(scene.state.time) < float(t) < t_end) + [float(t_end)]
+    # targets in the state's precision: a float32 run must be able to reach them exactly
+    as_state = lambda t: float(np.asarray(t, dtype=np.dtype(scene.state.time.dtype)))
+    targets = sorted(as_state(t) for t in snapshot_times if float(scene.state.time) < float(t) < t_end) + [as_state(t_end)]
     result = RunResult(carry=carry)
     if out_dir is not None and snapshot_times and initial is None:
         result.snapshots.append(io.write_snapshot(io.snapshot_path(out_dir, 0), carry, scene, dt_min))
