@@ -1,7 +1,7 @@
 """Every notebook in notebooks/ runs top to bottom at a small size.
 
-The code cells are executed in order in one namespace (no Jupyter needed in CI);
-``SPMHD_NX`` sets the size the notebooks read from the environment.
+The code cells are executed in order in one namespace (no Jupyter needed in CI), at the
+size each notebook ships with (``SPMHD_NX`` unset; it is what a reader sets for full size).
 """
 import json
 from pathlib import Path
@@ -15,7 +15,7 @@ NOTEBOOKS = sorted((Path(__file__).resolve().parent.parent / "notebooks").glob("
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.name)
 def test_notebook_runs(path, monkeypatch, tmp_path):
     matplotlib.use("Agg")
-    monkeypatch.setenv("SPMHD_NX", "40")
+    monkeypatch.delenv("SPMHD_NX", raising=False)
     monkeypatch.chdir(tmp_path)
     nb = json.loads(path.read_text())
     assert not any(c.get("outputs") for c in nb["cells"] if c["cell_type"] == "code"), "commit notebooks without outputs"
