@@ -299,6 +299,19 @@ def fit_order(resolution, error) -> float:
     return float(-np.polyfit(np.log(n), np.log(e), 1)[0])
 
 
+def _finish_loglog(fig, ax, xlabel, ylabel, title, path):
+    """Labels, legend, title; saved to ``path`` (and closed) if given."""
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.legend(fontsize=8)
+    if title:
+        ax.set_title(title)
+    fig.tight_layout()
+    if path is not None:
+        fig.savefig(path, dpi=120)
+        plt.close(fig)
+
+
 def convergence_plot(resolution, errors, *, xlabel="particles across x", ylabel="L1 error", path=None,
                      title=None):
     """Error against resolution, log-log, with the fitted order in the legend.
@@ -322,15 +335,7 @@ def convergence_plot(resolution, errors, *, xlabel="particles across x", ylabel=
         ax.loglog(n, e, "o", color=f"C{i}")
         fit = np.exp(np.polyval(np.polyfit(np.log(n), np.log(e), 1), np.log(n)))
         ax.loglog(n, fit, "-", color=f"C{i}", lw=1, label=f"{_label(label)}: order {p:.2f}")
-    ax.set_xlabel(xlabel)
-    ax.set_ylabel(ylabel)
-    ax.legend(fontsize=8)
-    if title:
-        ax.set_title(title)
-    fig.tight_layout()
-    if path is not None:
-        fig.savefig(path, dpi=120)
-        plt.close(fig)
+    _finish_loglog(fig, ax, xlabel, ylabel, title, path)
     return fig, orders
 
 
@@ -350,13 +355,5 @@ def cost_accuracy_plot(series: dict, *, xlabel="wall time [s]", ylabel="L1 error
         ax.loglog(c, e, "o-", color=f"C{i}", label=str(label))
         for xc, ye, text in zip(c, e, (annotate or {}).get(label, ())):
             ax.annotate(str(text), (xc, ye), textcoords="offset points", xytext=(4, 4), fontsize=7)
-    ax.set_xlabel(xlabel)
-    ax.set_ylabel(ylabel)
-    ax.legend(fontsize=8)
-    if title:
-        ax.set_title(title)
-    fig.tight_layout()
-    if path is not None:
-        fig.savefig(path, dpi=120)
-        plt.close(fig)
+    _finish_loglog(fig, ax, xlabel, ylabel, title, path)
     return fig

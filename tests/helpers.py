@@ -24,3 +24,33 @@ def periodic_box_scene(ndim=2, n_per_axis=16, v_rms=0.1, perturbation=0.1, seed=
     alpha = 1.0 if config.viscosity != "none" else 0.0
     state = make_state(lat.x, v, np.full(n, 1.0 / n), u_arr, float(params.hfact) * dx, alpha=alpha)
     return Scene(state=state, config=config, params=params)
+
+
+def magnetic_energy_grad_and_fd(scene, names, eps_of, n_steps=5):
+    """{name: (reverse-mode derivative, central difference)} of E_mag after ``n_steps``
+    steps from the scene's converged state, w.r.t. the scalar Params ``names``;
+    ``eps_of(p0)`` is the finite-difference step for a parameter of value p0."""
+    import equinox as eqx
+    import jax
+    import jax.numpy as jnp
+
+    from spmhd_jax import diagnostics, integrate
+
+    state0 = integrate.prepare(scene).state
+    nl = integrate.allocate_neighbours(state0, scene.config, margin=1.6)
+
+    @jax.jit
+    def e_mag(params):
+        c = integrate.run_steps(state0, params, scene.config, nl, n_steps)
+        return diagnostics.magnetic_energy(c.state, c.fluid, params), c.status.code
+
+    assert int(e_mag(scene.params)[1]) == 0
+    grads = jax.grad(lambda p: e_mag(p)[0])(scene.params)
+    out = {}
+    for name in names:
+        p0 = float(getattr(scene.params, name))
+        eps = eps_of(p0)
+        at = lambda v: eqx.tree_at(lambda p: getattr(p, name), scene.params, jnp.asarray(v))
+        fd = (float(e_mag(at(p0 + eps))[0]) - float(e_mag(at(p0 - eps))[0])) / (2 * eps)
+        out[name] = (float(getattr(grads, name)), fd)
+    return out

@@ -11,7 +11,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from helpers import periodic_box_scene
+from helpers import magnetic_energy_grad_and_fd, periodic_box_scene
 
 from spmhd_jax import diagnostics, integrate
 from spmhd_jax.physics import mhd
@@ -194,21 +194,6 @@ def test_gradient_through_a_short_run_matches_finite_differences(options, names)
     scene = _mhd_scene(ndim=2, n=8, v_rms=0.3, B0=(0.8, 0.4, 0.1), dB=0.1, **options)
     if options.get("resistivity") == "price_monaghan2005":
         scene = _with_field(scene, np.asarray(scene.state.B), alpha_B=0.2)
-    state0 = integrate.prepare(scene).state
-    nl = integrate.allocate_neighbours(state0, scene.config, margin=1.6)
-
-    @jax.jit
-    def e_mag(params):
-        c = integrate.run_steps(state0, params, scene.config, nl, 5)
-        return diagnostics.magnetic_energy(c.state, c.fluid, params), c.status.code
-
-    value, code = e_mag(scene.params)
-    assert int(code) == 0
-    grads = jax.grad(lambda p: e_mag(p)[0])(scene.params)
-    for name in names:
-        p0 = float(getattr(scene.params, name))
-        at = lambda v: eqx.tree_at(lambda p: getattr(p, name), scene.params, jnp.asarray(v))
-        g = float(getattr(grads, name))
-        eps = 1e-5 * max(p0, 1.0)
-        fd = (float(e_mag(at(p0 + eps))[0]) - float(e_mag(at(p0 - eps))[0])) / (2 * eps)
+    pairs = magnetic_energy_grad_and_fd(scene, names, lambda p0: 1e-5 * max(p0, 1.0))
+    for name, (g, fd) in pairs.items():
         assert abs(fd) > 1e-8 and abs(g - fd) <= 1e-5 * abs(fd), (name, g, fd)

@@ -26,7 +26,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from helpers import periodic_box_scene
+from helpers import magnetic_energy_grad_and_fd, periodic_box_scene
 
 from spmhd_jax import diagnostics, integrate
 from spmhd_jax.config import Config, default_params
@@ -352,21 +352,6 @@ def test_gradients_wrt_eta_match_finite_differences(sts, eta_function):
     w = 0.8 * K
     scene = _circular_wave(32, K, 0.2, w, nonideal=("ohmic", "ambipolar", "hall"), sts_substeps=sts,
                            eta_function=eta_function, params=dict(eta_ohm=0.02, eta_ambi=0.03, eta_hall=0.01))
-    state0 = integrate.prepare(scene).state
-    nl = integrate.allocate_neighbours(state0, scene.config, margin=1.6)
-
-    @jax.jit
-    def e_mag(params):
-        c = integrate.run_steps(state0, params, scene.config, nl, 5)
-        return diagnostics.magnetic_energy(c.state, c.fluid, params), c.status.code
-
-    value, code = e_mag(scene.params)
-    assert int(code) == 0
-    grads = jax.grad(lambda p: e_mag(p)[0])(scene.params)
-    for name in ("eta_ohm", "eta_ambi", "eta_hall"):
-        x0 = float(getattr(scene.params, name))
-        eps = 1e-6 * x0
-        at = lambda v: eqx.tree_at(lambda p: getattr(p, name), scene.params, jnp.asarray(v))
-        fd = (float(e_mag(at(x0 + eps))[0]) - float(e_mag(at(x0 - eps))[0])) / (2 * eps)
-        g = float(getattr(grads, name))
+    pairs = magnetic_energy_grad_and_fd(scene, ("eta_ohm", "eta_ambi", "eta_hall"), lambda x0: 1e-6 * x0)
+    for name, (g, fd) in pairs.items():
         assert abs(fd) > 0 and abs(g - fd) <= 1e-5 * abs(fd), (name, g, fd)
