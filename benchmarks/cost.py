@@ -57,7 +57,6 @@ def _timed(fn, *args, repeats=3):
 
 
 def _scene(kind: str, n: int, layers: int, lattice: str, with_mhd: bool, dtype: str, skin: float | None = None):
-    import jax
     import jax.numpy as jnp
     import numpy as np
 
@@ -81,8 +80,7 @@ def _scene(kind: str, n: int, layers: int, lattice: str, with_mhd: bool, dtype: 
         scene = Scene(state, config, default_params(config, gamma=5.0 / 3.0))
     if skin is not None:
         scene = Scene(scene.state, scene.config.replace(neighbour_skin=skin), scene.params, scene.meta)
-    cast = lambda t: jax.tree.map(lambda a: a.astype(dt_) if jnp.issubdtype(a.dtype, jnp.floating) else a, t)
-    return Scene(cast(scene.state), scene.config, cast(scene.params), scene.meta)
+    return scene.astype(dt_)
 
 
 def measure(kind: str, n: int, layers: int, lattice: str, steps: int, dtype: str, with_mhd: bool,

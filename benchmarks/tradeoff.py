@@ -43,11 +43,9 @@ T_END = {"brio-wu": 0.1, "alfven": 1.0}
 
 
 def _scene(problem: str, kernel: str, nx: int, dtype: str, ndim: int):
-    import jax
     import jax.numpy as jnp
 
     from spmhd_jax import setups
-    from spmhd_jax.scene import Scene
 
     if problem == "brio-wu":
         # 24 transverse layers in 2D: wide enough for the M6 and Wendland C4 supports
@@ -56,8 +54,7 @@ def _scene(problem: str, kernel: str, nx: int, dtype: str, ndim: int):
     else:
         scene = setups.make_scene("alfven-wave", ndim=ndim, nx=nx, kernel=kernel)
     dt_ = jnp.float32 if dtype == "float32" else jnp.float64
-    cast = lambda t: jax.tree.map(lambda a: a.astype(dt_) if jnp.issubdtype(a.dtype, jnp.floating) else a, t)
-    return Scene(cast(scene.state), scene.config, cast(scene.params), scene.meta)
+    return scene.astype(dt_)
 
 
 def _error(problem: str, result, scene) -> float:

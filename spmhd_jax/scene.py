@@ -19,3 +19,12 @@ class Scene:
             raise ValueError(
                 f"Scene: state has ndim={self.state.ndim} but config.box has ndim={self.config.ndim}"
             )
+
+    def astype(self, dtype) -> "Scene":
+        """The same scene with every floating-point leaf of the State and Params in
+        ``dtype`` (e.g. jnp.float32; integer leaves unchanged)."""
+        import jax
+        import jax.numpy as jnp
+
+        cast = lambda t: jax.tree.map(lambda a: a.astype(dtype) if jnp.issubdtype(a.dtype, jnp.floating) else a, t)
+        return Scene(cast(self.state), self.config, cast(self.params), self.meta)

@@ -58,7 +58,6 @@ import json
 import time
 from dataclasses import replace as _replace
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -80,9 +79,7 @@ FULL = ([("uniform_field", b) for b in (1e-4, 1e-2, 1.0, 1e2, 1e4, 1e10)]
 
 
 def _cast(scene: Scene, dtype: str) -> Scene:
-    dt_ = jnp.float32 if dtype == "float32" else jnp.float64
-    cast = lambda t: jax.tree.map(lambda a: a.astype(dt_) if jnp.issubdtype(a.dtype, jnp.floating) else a, t)
-    return Scene(cast(scene.state), scene.config, cast(scene.params), scene.meta)
+    return scene.astype(jnp.float32 if dtype == "float32" else jnp.float64)
 
 
 def _run(scene: Scene, t_end: float, max_steps: int | None = None):

@@ -85,9 +85,7 @@ def test_h_growing_past_the_neighbour_list_is_stale_and_stops_after_retries(monk
 def test_float32_run_reaches_an_end_time_float32_cannot_represent():
     """t_end = 0.02 is 0.01999999955 in float32: the run must stop there, not loop on
     zero-length steps (the driver compares times in the state's precision)."""
-    scene = _sod()
-    f32 = lambda t: jax.tree.map(lambda a: a.astype(jnp.float32) if jnp.issubdtype(a.dtype, jnp.floating) else a, t)
-    scene = Scene(f32(scene.state), scene.config, f32(scene.params), scene.meta)
+    scene = _sod().astype(jnp.float32)
     result = integrate.run(scene, 0.02)
     assert result.state.x.dtype == jnp.float32
     assert float(result.state.time) == float(np.float32(0.02)) and int(result.carry.n_steps) < 100
