@@ -55,14 +55,17 @@ def test_tensile_switch_ramp_values():
 
 def test_tensile_switch_turns_the_correction_off_at_high_beta():
     """β ≈ 40 everywhere: with the switch the correction is zero (dv/dt equals the
-    uncorrected one exactly); with tensile_switch='none' it acts."""
+    uncorrected one to round-off: they are two programs, whose sums XLA may associate
+    differently; 5.6e-15 of max |dv/dt| = 12 seen); with tensile_switch='none' it acts
+    (above 1e-6)."""
     scene = _mhd_scene(ndim=2, n=16, B0=(0.2, 0.1, 0.0), dB=0.02, cleaning=False)
     c_switch = integrate.prepare(scene)
     c_off = integrate.prepare(Scene(scene.state, scene.config.replace(tensile_correction=False), scene.params))
     c_none = integrate.prepare(Scene(scene.state, scene.config.replace(tensile_switch="none"), scene.params))
     beta = 2 * np.asarray(c_switch.fluid.P) / np.sum(np.asarray(scene.state.B) ** 2, axis=1)
     assert beta.min() > 10
-    np.testing.assert_array_equal(np.asarray(c_switch.rates.dvdt), np.asarray(c_off.rates.dvdt))
+    scale = float(np.max(np.abs(np.asarray(c_off.rates.dvdt))))
+    np.testing.assert_allclose(np.asarray(c_switch.rates.dvdt), np.asarray(c_off.rates.dvdt), rtol=0, atol=1e-13 * scale)
     assert np.max(np.abs(np.asarray(c_none.rates.dvdt - c_off.rates.dvdt))) > 1e-6
 
 
