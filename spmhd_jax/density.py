@@ -17,8 +17,14 @@ Gradients: the iteration runs on stop-gradient values and is followed by one
 differentiable Newton step from the converged root.  Since g_a depends only on
 h_a (not on other particles' h), that step reproduces exactly the implicit-function
 derivative ``dh_a = -(∂g_a/∂θ)/g'_a``, so reverse mode needs no unrolled loop.
-Ω is then evaluated at that differentiable h, so that its dependence on θ through
-h (∂²ρ_sum/∂h²) is carried too.
+Ω needs Σ_b m_b ∂W_ab/∂h_a at that differentiable h, with its dependence on θ through
+h; the same pass sums ∂²W_ab/∂h_a² at the root h*, and
+
+    Σ_b m_b ∂W_ab(h)/∂h ≈ Σ_b m_b ∂W_ab(h*)/∂h + (h - h*) Σ_b m_b ∂²W_ab(h*)/∂h²
+
+is exact to O((h - h*)²), i.e. to the square of the last Newton step (h_tol² or
+below), and carries the ∂²ρ_sum/∂h² dh/dθ term.  A converged solve thus costs the
+iteration's passes plus one (not two) over the neighbour rows.
 """
 from __future__ import annotations
 
@@ -52,12 +58,27 @@ def _sums(h, m, x, idx, box: Box, kernel: Kernel, ndim: int):
     return neighbour_loop(x, idx, box, body, (m * w0, m * dwdh0))
 
 
+def _root_sums(h, m, x, idx, box: Box, kernel: Kernel, ndim: int):
+    """Σ_b m_b W_ab, Σ_b m_b ∂W_ab/∂h_a and Σ_b m_b ∂²W_ab/∂h_a² at h_a, one pass."""
+
+    def derivatives(r):
+        """(W, ∂W/∂h, ∂²W/∂h²): the second derivative as the tangent of the first."""
+        w, _, _ = kernel.w_dw(r, h, ndim)
+        dwdh, d2wdh2 = jax.jvp(lambda s: kernel.w_dw(r, s, ndim)[2], (h,), (jnp.ones_like(h),))
+        return w, dwdh, d2wdh2
+
+    def body(c, nb):
+        mb = jnp.where(nb.valid, gather(m, nb.j), 0.0)
+        return tuple(ci + mb * di for ci, di in zip(c, derivatives(nb.r)))
+
+    return neighbour_loop(x, idx, box, body, tuple(m * di for di in derivatives(jnp.zeros_like(h))))
+
+
 def _residual(h, m, hfact, x, idx, box, kernel, ndim):
+    """g(h) and g'(h) of the module docstring."""
     rho_sum, drho_dh = _sums(h, m, x, idx, box, kernel, ndim)
     rho_h = m * (hfact / h) ** ndim
-    g = rho_sum - rho_h
-    dg = drho_dh + ndim * rho_h / h
-    return g, dg, rho_sum, drho_dh
+    return rho_sum - rho_h, drho_dh + ndim * rho_h / h
 
 
 def solve_density(h0, m, hfact, x, idx, box: Box, kernel: Kernel, ndim: int, tol: float,
@@ -75,7 +96,7 @@ def solve_density(h0, m, hfact, x, idx, box: Box, kernel: Kernel, ndim: int, tol
 
     def body(carry):
         h, lo, hi, it, done = carry
-        g, dg, _, _ = _residual(h, m_s, hfact_s, x_s, idx, box, kernel, ndim)
+        g, dg = _residual(h, m_s, hfact_s, x_s, idx, box, kernel, ndim)
         # g < 0 ⇔ h below the root (ρ_h falls faster than ρ_sum as h grows)
         lo = jnp.where(g < 0, h, lo)
         hi = jnp.where(g > 0, h, hi)
@@ -94,10 +115,13 @@ def solve_density(h0, m, hfact, x, idx, box: Box, kernel: Kernel, ndim: int, tol
 
     # one differentiable Newton step from the root: value unchanged to O(tol²),
     # derivative = implicit-function derivative
-    g, dg, _, _ = _residual(h_star, m, hfact, x, idx, box, kernel, ndim)
+    rho_sum, drho_dh_star, d2rho_dh2 = _root_sums(h_star, m, x, idx, box, kernel, ndim)
+    rho_h = m * (hfact / h_star) ** ndim
+    g = rho_sum - rho_h
+    dg = drho_dh_star + ndim * rho_h / h_star
     h = h_star - g / dg
-    # Ω at the differentiable h (its derivative needs ∂²ρ/∂h² dh/dθ, so a second pass)
-    _, drho_dh = _sums(h, m, x, idx, box, kernel, ndim)
+    # Σ m ∂W/∂h at the differentiable h, to first order about h* (module docstring)
+    drho_dh = drho_dh_star + d2rho_dh2 * (h - h_star)
     rho = m * (hfact / h) ** ndim
     omega = 1.0 + h * drho_dh / (ndim * rho)
     return Density(h=h, rho=rho, omega=omega, n_iter=n_iter, converged=jnp.all(done))

@@ -67,6 +67,57 @@ def test_omega_matches_autodiff(ndim):
         assert abs(omega - float(dens.omega[a])) < 1e-9
 
 
+def test_omega_at_phantom_tolerance_is_the_grad_h_term_at_the_returned_h():
+    """At h_tol = 1e-4 the solve's one final pass gives Ω from Σ m ∂W/∂h expanded about
+    the root h* to first order; at the returned h it equals the exact grad-h term to
+    O((h - h*)²): measured 7e-16 here (6.5e-9 without the first-order term), asserted
+    below 1e-12."""
+    kernel = get_kernel("m4")
+    n = 16
+    lat = make_lattice("cubic", (0.0, 0.0), (1.0, 1.0), 1.0 / n, perturbation=0.25 / n, seed=7)
+    m = np.full(lat.n, 1.0 / lat.n)
+    search = NeighbourSearch(box=lat.box, kernel_radius=kernel.radius)
+    nl = search.allocate(lat.x, np.full(lat.n, 1.6 / n))
+    rng = np.random.default_rng(1)
+    h0 = 1.2 / n * (1 + 0.05 * rng.uniform(-1, 1, lat.n))
+    dens = solve_density(jnp.asarray(h0), jnp.asarray(m), jnp.asarray(1.2), jnp.asarray(lat.x), nl.idx,
+                         lat.box, kernel, 2, 1e-4, 100)
+    h = jnp.asarray(dens.h)
+    drho_dh = jax.vmap(lambda a: jax.grad(lambda ha: _brute_rho_jax(lat.x, m, h.at[a].set(ha), lat.box,
+                                                                      kernel)[a])(h[a]))(jnp.arange(lat.n))
+    omega = 1 + h * drho_dh / (2 * dens.rho)
+    assert float(jnp.max(jnp.abs(omega - dens.omega))) < 1e-12
+
+
+def test_omega_derivative_is_the_derivative_of_the_solve():
+    """dΩ/dθ through the solve (θ = h_fact and one particle's position; reverse and forward
+    mode) equals central finite differences of the solve: it needs the ∂²ρ/∂h² dh/dθ term."""
+    kernel = get_kernel("m4")
+    n = 12
+    lat = make_lattice("cubic", (0.0, 0.0), (1.0, 1.0), 1.0 / n, perturbation=0.25 / n, seed=4)
+    m = np.full(lat.n, 1.0 / lat.n)
+    search = NeighbourSearch(box=lat.box, kernel_radius=kernel.radius)
+    nl = search.allocate(lat.x, np.full(lat.n, 1.6 / n))
+    weights = jnp.asarray(np.random.default_rng(3).uniform(0.5, 1.5, lat.n))
+
+    def objective(hfact, shift):
+        x = jnp.asarray(lat.x).at[5, 0].add(shift)
+        d = solve_density(jnp.full(lat.n, 1.2 / n), jnp.asarray(m), hfact, x, nl.idx,
+                          lat.box, kernel, 2, 1e-12, 100)
+        return jnp.sum(weights * d.omega)
+
+    theta = (jnp.asarray(1.2), jnp.asarray(0.0))
+    rev = jax.grad(objective, argnums=(0, 1))(*theta)
+    fwd = [jax.jvp(objective, theta, t)[1] for t in ((1.0, 0.0), (0.0, 1.0))]
+    eps = 1e-5
+    for k in range(2):
+        plus = [float(v) + (eps if i == k else 0.0) for i, v in enumerate(theta)]
+        minus = [float(v) - (eps if i == k else 0.0) for i, v in enumerate(theta)]
+        fd = (float(objective(*map(jnp.asarray, plus))) - float(objective(*map(jnp.asarray, minus)))) / (2 * eps)
+        assert abs(float(rev[k]) / fd - 1) < 1e-6
+        assert abs(float(fwd[k]) / fd - 1) < 1e-6
+
+
 def _brute_rho_jax(x, m, h, box, kernel):
     dx = jnp.asarray(x)[:, None, :] - jnp.asarray(x)[None, :, :]
     dx = box.minimum_image(dx)
