@@ -106,6 +106,10 @@ _MAX_LEVELS = 32
 # core, at most this many) when each slab holds at least _MIN_SLAB_PARTICLES particles.
 _MAX_SEARCH_THREADS = 8
 _MIN_SLAB_PARTICLES = 5000
+# Block sizes of the host search's pair filter (pairs) and row fill (rows): they bound
+# its float64 and index temporaries (the pair arrays themselves are the peak).
+_FILTER_BLOCK = 1 << 20
+_FILL_BLOCK = 1 << 15
 # jax-md bins particles on a float32 grid: widen its cutoff by this relative amount
 # (plus the same fraction of the box size) so no pair is lost to rounding.
 _JAXMD_GUARD = 1e-6
@@ -236,9 +240,11 @@ def _native_pairs(x, h, box: Box, factor):
     if nlev > _MAX_LEVELS:
         ratio = (hmax / hmin) ** (1.0 / _MAX_LEVELS) * (1 + 1e-12)
         nlev = _MAX_LEVELS
+    idt = np.int32 if n < 2**31 - 1 else np.int64
     if nlev == 1:
         p = cKDTree(xt, boxsize=boxsize).query_pairs(rq_max, output_type="ndarray")
-        pi, pj = p[:, 0], p[:, 1]
+        pi, pj = p[:, 0].astype(idt), p[:, 1].astype(idt)
+        del p
     else:
         lev = np.clip(np.floor(np.log(h / hmin) / math.log(ratio)).astype(np.int64), 0, nlev - 1)
         order = np.argsort(lev, kind="stable")
@@ -252,28 +258,32 @@ def _native_pairs(x, h, box: Box, factor):
             rl = float(r[mem].max()) * (1 + tol_rel) + tol_abs
             tl = cKDTree(xt[mem], boxsize=boxsize)
             p = tl.query_pairs(rl, output_type="ndarray")
-            pis.append(mem[p[:, 0]])
-            pjs.append(mem[p[:, 1]])
+            pis.append(mem[p[:, 0]].astype(idt))
+            pjs.append(mem[p[:, 1]].astype(idt))
+            del p
             if a0 > 0:
                 below = order[:a0]
                 q = tl.sparse_distance_matrix(cKDTree(xt[below], boxsize=boxsize), rl,
                                               output_type="ndarray")
-                pis.append(mem[q["i"]])
-                pjs.append(below[q["j"]])
+                pis.append(mem[q["i"]].astype(idt))
+                pjs.append(below[q["j"]].astype(idt))
+                del q
         pi = np.concatenate(pis)
         pj = np.concatenate(pjs)
-    # exact filter on the untouched positions (gathers with intp indices: numpy
-    # converts other index types to intp first)
-    pi = np.ascontiguousarray(pi, dtype=np.intp)
-    pj = np.ascontiguousarray(pj, dtype=np.intp)
-    d2 = _pair_distance_squared(x, pi, pj, box)
-    if hmax == hmin:   # uniform h: the same radius for every pair (bitwise)
-        rm = factor * hmax
-    else:
-        rm = factor * np.maximum(h[pi], h[pj])
-    keep = d2 < rm * rm
-    idt = np.int32 if n < 2**31 - 1 else np.int64
-    return pi[keep].astype(idt), pj[keep].astype(idt)
+        del pis, pjs
+    # exact filter on the untouched positions, in blocks of pairs so that its float64
+    # temporaries stay small (the host search's peak memory is the pair arrays)
+    keep = np.empty(pi.size, bool)
+    for b0 in range(0, pi.size, _FILTER_BLOCK):
+        bi = pi[b0:b0 + _FILTER_BLOCK].astype(np.intp)   # numpy gathers with intp
+        bj = pj[b0:b0 + _FILTER_BLOCK].astype(np.intp)
+        d2 = _pair_distance_squared(x, bi, bj, box)
+        if hmax == hmin:   # uniform h: the same radius for every pair (bitwise)
+            rm = factor * hmax
+        else:
+            rm = factor * np.maximum(h[bi], h[bj])
+        keep[b0:b0 + _FILTER_BLOCK] = d2 < rm * rm
+    return pi[keep], pj[keep]
 
 
 try:  # C++ counting sort (O(nnz + N)); private but long-standing scipy API
@@ -302,22 +312,24 @@ def _group_rows(rows, cols, n):
 
 
 def _pad_rows(pi, pj, n, K):
-    """Symmetric padded rows (n, K) and true counts (n,) from unordered pairs."""
+    """Symmetric padded rows (n, K) and true counts (n,) from unordered pairs (rows
+    filled in blocks, so that the index temporaries stay small)."""
     rows = np.concatenate([pi, pj])
     cols = np.concatenate([pj, pi])
     indptr, grouped = _group_rows(rows, cols, n)
+    del rows, cols
     count = np.diff(indptr).astype(np.int32)
-    idx = np.full(n * K, n, dtype=np.int32)
-    if rows.size:
-        # entry p of the grouped array (row a, rank p - indptr[a]) goes to a*K + rank
-        dt = np.int32 if max(n * K, rows.size) < 2**31 - 1 else np.int64
-        start = indptr[:-1].astype(dt)
-        target = np.arange(rows.size, dtype=dt) + np.repeat(np.arange(n, dtype=dt) * K - start, count)
-        if int(count.max()) > K:
-            ok = (np.arange(rows.size, dtype=dt) - np.repeat(start, count)) < K
-            target, grouped = target[ok], grouped[ok]
-        idx[target] = grouped
-    return idx.reshape(n, K), count
+    idx = np.full((n, K), n, dtype=np.int32)
+    for a0 in range(0, n, _FILL_BLOCK):
+        a1 = min(n, a0 + _FILL_BLOCK)
+        e0, e1 = int(indptr[a0]), int(indptr[a1])
+        c = count[a0:a1]
+        # entry e of the grouped array (row a, rank e - indptr[a]) goes to (a, rank)
+        rank = np.arange(e1 - e0) - np.repeat(indptr[a0:a1] - e0, c)
+        row = np.repeat(np.arange(a0, a1), c)
+        ok = rank < K
+        idx[row[ok], rank[ok]] = grouped[e0:e1][ok]
+    return idx, count
 
 
 def _search_threads() -> int:
@@ -374,19 +386,24 @@ def _native_pairs_parallel(x, h, box: Box, factor, n_threads):
         return _native_pairs(x, h, box, factor)
     label, members = _slabs(x, box, width, n_slabs)
 
+    idt = np.int32 if n < 2**31 - 1 else np.int64
+    label = label.astype(np.int8)   # n_slabs <= _MAX_SEARCH_THREADS: small pair temporaries
+
     def search(k):
         own, halo = members[k]
-        sub = np.concatenate([own, halo])
+        sub = np.concatenate([own, halo]).astype(idt)
         pi, pj = _native_pairs(x[sub], h[sub], box, factor)
         gi, gj = sub[pi], sub[pj]
+        del pi, pj
         li, lj = label[gi], label[gj]
         keep = (np.minimum(li, lj) == k) & ((li == k) | (lj == k))
         return gi[keep], gj[keep]
 
     with ThreadPoolExecutor(n_slabs) as pool:
         parts = list(pool.map(search, range(n_slabs)))
-    idt = np.int32 if n < 2**31 - 1 else np.int64
-    return (np.concatenate([p[0] for p in parts]).astype(idt), np.concatenate([p[1] for p in parts]).astype(idt))
+    pi = np.concatenate([p[0] for p in parts])
+    pj = np.concatenate([p[1] for p in parts])
+    return pi, pj
 
 
 def _host_native(x, h, *, box: Box, factor: float, K: int):
