@@ -19,7 +19,8 @@ Each case runs in a fresh subprocess (so its peak memory is its own) and reports
 - compile time of the chunked step, cold; with ``--cache`` the case is run twice with
   one fresh JAX persistent compilation cache directory and the second compile time is
   the cached one,
-- wall and process-CPU ns per particle per step over ``--steps`` steps,
+- wall and process-CPU ns per particle per step over ``--steps`` steps (the chunk compiled
+  as ``integrate.run`` runs it, ``advance_in_place``),
 - neighbour-list rebuilds per step and the share of one step that one rebuild, the
   density/h solve, the compaction of the rows to the kernel supports
   (``neighbours.support_rows``) and the rates take (each jitted alone, so the shares add up to about,
@@ -99,7 +100,7 @@ def measure(kind: str, n: int, layers: int, lattice: str, steps: int, dtype: str
     base_kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     t_end = jnp.asarray(1e9, carry.state.x.dtype)
     t0 = time.perf_counter()
-    compiled = integrate.advance.lower(carry, params, t_end, 0.0, config, steps).compile()
+    compiled = integrate.advance_in_place.lower(carry, params, t_end, 0.0, config, steps).compile()
     compile_s = time.perf_counter() - t0
     # the lattice's neighbour counts grow once it moves: an overflowing list is reallocated
     # at the last good state (integrate.reallocated, as integrate.run does between chunks)
@@ -107,7 +108,7 @@ def measure(kind: str, n: int, layers: int, lattice: str, steps: int, dtype: str
     # chunk runs through
     def reallocated(c):
         c = integrate.reallocated(c, config)
-        return c, integrate.advance.lower(c, params, t_end, 0.0, config, steps).compile()
+        return c, integrate.advance_in_place.lower(c, params, t_end, 0.0, config, steps).compile()
 
     out = None
     for _ in range(6):
@@ -115,6 +116,7 @@ def measure(kind: str, n: int, layers: int, lattice: str, steps: int, dtype: str
         if int(carry.status.code) == integrate.NEIGHBOUR_OVERFLOW:
             carry, compiled = reallocated(carry)
             continue
+        steps0, builds0 = int(carry.n_steps), int(carry.n_builds)   # carry is donated below
         c0, w0 = time.process_time(), time.perf_counter()
         out = jax.block_until_ready(compiled(carry, params, t_end, 0.0))
         wall, cpu = time.perf_counter() - w0, time.process_time() - c0
@@ -123,7 +125,8 @@ def measure(kind: str, n: int, layers: int, lattice: str, steps: int, dtype: str
         carry, compiled = reallocated(out)
     if out is None:
         raise RuntimeError("benchmark run failed: the warm-up overflowed its neighbour list 6 times")
-    done = int(out.n_steps) - int(carry.n_steps)
+    peak_kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss   # the run's, before the shares' programs
+    done = int(out.n_steps) - steps0
     if int(out.status.code) != 0 or done != steps:
         raise RuntimeError(f"benchmark run failed: {out.status.message} after {done} steps")
 
@@ -144,12 +147,11 @@ def measure(kind: str, n: int, layers: int, lattice: str, steps: int, dtype: str
     t_rates = _timed(rates, s.v, s.u, s.alpha, s.alpha_B, s.psi, s.m, s.x, idx, w, dens)
     per_step = wall / steps
     npart = s.n
-    peak_kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     return dict(
         scene=kind, lattice=lattice if kind == "ot" else "cubic", layers=layers if kind == "ot" else n,
         skin=config.neighbour_skin, n=n, particles=npart, dtype=dtype, physics="mhd" if with_mhd else "hydro", steps=steps,
         capacity=nl.capacity, support_capacity=nl.support_capacity, mean_neighbours=float(jnp.mean(nl.count)), h_iterations_last=int(dens.n_iter),
-        rebuilds_per_step=(int(out.n_builds) - int(carry.n_builds)) / steps,
+        rebuilds_per_step=(int(out.n_builds) - builds0) / steps,
         prepare_s=prepare_s, compile_s=compile_s,
         wall_ns_per_particle_step=1e9 * per_step / npart,
         cpu_ns_per_particle_step=1e9 * cpu / steps / npart,

@@ -346,10 +346,31 @@ def _scan_steps(carry, params, config, n_steps, t_end, dt_min, checkpoint, batch
     return carry, obs
 
 
-@partial(jax.jit, static_argnames=("config", "n_steps"))
-def advance(carry: Carry, params: Params, t_end, dt_min, config: Config, n_steps: int) -> Carry:
+def _advance(carry: Carry, params: Params, t_end, dt_min, config: Config, n_steps: int) -> Carry:
     """Up to ``n_steps`` steps, stopping at ``t_end`` (reached exactly) or at a failed check."""
     return _scan_steps(carry, params, config, n_steps, t_end, dt_min, checkpoint=False)[0]
+
+
+def _distinct_buffers(carry: Carry) -> Carry:
+    """``carry`` with a copy of every leaf whose buffer an earlier leaf already holds:
+    a donated argument may not hold one buffer twice, and XLA may return one buffer for
+    two equal outputs (the state's x and a list rebuilt at it, ``nl.x_build``)."""
+    seen = set()
+
+    def own(a):
+        ptr = a.unsafe_buffer_pointer()
+        if ptr in seen:
+            return jnp.copy(a)
+        seen.add(ptr)
+        return a
+
+    return jax.tree.map(own, carry)
+
+
+advance = jax.jit(_advance, static_argnames=("config", "n_steps"))
+# the same, writing the new carry into the buffers of the one given, which is then
+# unusable (``run``'s chunks: saves one carry, 0.8 kB per particle for 3D MHD)
+advance_in_place = jax.jit(_advance, static_argnames=("config", "n_steps"), donate_argnames=("carry",))
 
 
 def allocate_neighbours(state: State, config: Config, margin: float = 1.3) -> NeighbourList:
@@ -452,6 +473,12 @@ def run(scene: Scene, t_end: float, *, chunk_steps: int = 50, max_steps: int = 1
         chunk_steps = project_every
     t0 = _time.perf_counter()
     carry = prepare(scene) if initial is None else initial
+    # the chunks reuse the carry's buffers (advance_in_place) unless on_chunk may keep
+    # references to it; they start from a copy, so that nothing the caller holds (the
+    # scene's arrays, which prepare's carry may share, or ``initial``) is overwritten
+    chunk = advance if on_chunk is not None else advance_in_place
+    if on_chunk is None:
+        carry = jax.tree.map(jnp.copy, carry)
     if dt_min is None:
         dt_min = 1e-10 * float(carry.dt)
     # targets in the state's precision: a float32 run must be able to reach them exactly
@@ -469,7 +496,9 @@ def run(scene: Scene, t_end: float, *, chunk_steps: int = 50, max_steps: int = 1
     for target in targets:
         while float(carry.state.time) < target:
             steps_before, tw = int(carry.n_steps), _time.perf_counter()
-            carry = advance(carry, scene.params, target, dt_min, scene.config, chunk_steps)
+            if on_chunk is None:
+                carry = _distinct_buffers(carry)
+            carry = chunk(carry, scene.params, target, dt_min, scene.config, chunk_steps)
             code = int(carry.status.code)
             if code in (NEIGHBOUR_OVERFLOW, NEIGHBOUR_STALE) and retries < 3:
                 retries += 1
