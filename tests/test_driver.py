@@ -2,6 +2,7 @@
 import json
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -160,6 +161,23 @@ def test_runs_are_bit_identical_run_to_run():
 
     for a, b in zip(final(), final()):
         np.testing.assert_array_equal(a, b)
+
+
+def test_donated_chunks_leave_the_scene_and_the_initial_carry_intact():
+    """run's chunks reuse the carry's buffers (integrate.advance_in_place) but never the
+    caller's: after a run from ``initial``, that carry and the scene are still readable,
+    and the scene runs again to the same bits as the non-donating path (on_chunk given),
+    across chunks with neighbour rebuilds (where XLA may return state.x and nl.x_build
+    in one buffer)."""
+    scene = setups.make_scene("orszag-tang", ndim=2, nx=16)
+    c0 = integrate.prepare(scene)
+    donated = integrate.run(scene, 0.05, chunk_steps=3, initial=c0)
+    assert int(donated.carry.n_builds) > int(c0.n_builds) + 1
+    for a in (c0.state.x, c0.nl.x_build, scene.state.x, scene.state.m):
+        assert np.all(np.isfinite(np.asarray(a)))
+    kept = integrate.run(scene, 0.05, chunk_steps=3, on_chunk=lambda carry: None)
+    for a, b in zip(jax.tree_util.tree_leaves(donated.carry), jax.tree_util.tree_leaves(kept.carry)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
 
 
 def test_run_does_not_depend_on_the_neighbour_skin():
