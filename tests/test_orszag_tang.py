@@ -6,6 +6,8 @@ Measured ε_divB = h|∇·B|/|B| at t = 0.5 (median [25 %, 75 %]), M4, project d
   2D  64²:   cleaned 6.3e-3 [2.7e-3, 1.4e-2]   uncleaned 1.60e-2 [7.0e-3, 3.7e-2]   ratio 2.5
   2D 128²:   cleaned 3.2e-3 [1.4e-3, 6.7e-3]   uncleaned 1.02e-2 [4.2e-3, 2.2e-2]   ratio 3.2
   2D 256²:   cleaned 1.8e-3 [7.7e-4, 3.7e-3]   uncleaned 7.7e-3 [3.2e-3, 1.6e-2]    ratio 4.3
+  2D 256², overclean = 2:
+             cleaned 1.32e-3 [5.5e-4, 2.7e-3]  uncleaned 7.78e-3 [3.3e-3, 1.6e-2]  ratio 5.9
   3D 32²×12: cleaned 1.5e-2 [7.5e-3, 3.2e-2]   uncleaned 3.0e-2 [1.3e-2, 6.8e-2]   ratio 2.0
 
 The cleaned median lies below the uncleaned 25th percentile in 2D (review Fig. 7), and
@@ -73,4 +75,18 @@ def test_cleaning_gain_grows_with_resolution():
     """At 128² the cleaned median is more than 3× below the uncleaned one (2.5× at 64²)."""
     on, off = _run(True, nx=128)[2], _run(False, nx=128)[2]
     assert off["eps_divB_median"] > 3.0 * on["eps_divB_median"], (on, off)
+    assert on["eps_divB_median"] < off["eps_divB_q25"], (on, off)
+
+
+@pytest.mark.slow
+def test_overcleaning_gives_five_times_lower_divergence_at_256():
+    """2D 256², over-cleaning factor 2 (c_h = 2 × the fast speed, Tricco, Price & Bate
+    2016; Phantom's overcleanfac; the Courant step halves): the cleaned median ε_divB at
+    t = 0.5 is more than 5× below the uncleaned one (measured 5.9×: 1.32e-3 against
+    7.78e-3, 1996 and 1337 steps, 38 and 21 min on this project's 2-core machine) and
+    below the uncleaned 25th percentile (3.3e-3). About 1 h on 2 cores; the same runs
+    from the CLI: ``spmhd run orszag-tang --set ndim=2 --set nx=256 --set overclean=2``
+    and ``... --set cleaning=false``."""
+    on, off = _run(True, nx=256, overclean=2.0)[2], _run(False, nx=256)[2]
+    assert off["eps_divB_median"] > 5.0 * on["eps_divB_median"], (on, off)
     assert on["eps_divB_median"] < off["eps_divB_q25"], (on, off)

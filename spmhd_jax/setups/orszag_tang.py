@@ -11,7 +11,9 @@ with B0 = 1/√(4π) for μ0 = 1 (the review writes B without B0 in units where 
 magnetic pressure is B²/8π; the two are the same problem: β = 10/3, Mach 1).  The
 vortices steepen into interacting shocks; at t = 0.5 the density shows the standard
 pattern (review Fig. 6).  The divergence error ε_divB = h|∇·B|/|B| is the measure of
-the cleaning's efficacy (review Fig. 7): run with ``cleaning = False`` to compare.
+the cleaning's efficacy (review Fig. 7): run with ``cleaning = False`` to compare;
+``overclean`` > 1 raises the cleaning speed above the fast speed (Tricco, Price & Bate
+2016), with the Courant step cut to match.
 
 ``induction``: 'B/rho' (default) or 'B' evolve the field; 'euler_potentials' or
 'vector_potential' derive it from A_z = B0 [cos(4πx)/(4π) + cos(2πy)/(2π)]
@@ -36,6 +38,7 @@ DEFAULTS = {
     "cleaning": True,
     "resistivity": "price2018",
     "induction": "B/rho",
+    "overclean": 1.0,   # c_h = overclean × the fast speed (Params.overclean; Phantom's overcleanfac)
 }
 T_END = 0.5
 DESCRIPTION = ("Orszag-Tang vortex (review 5.1.1): thin 3D slab 512x512x12 by default, ndim=2 for 2D; "
@@ -73,7 +76,7 @@ def build(values: dict) -> Scene:
     config = Config(box=lat.box, kernel=values["kernel"], mhd=True,
                     **field_potentials.config_options(values["induction"], ndim, bool(values["cleaning"]),
                                                       values["resistivity"]))
-    params = default_params(config, gamma=GAMMA)
+    params = default_params(config, gamma=GAMMA, overclean=float(values["overclean"]))
     h0 = float(params.hfact) * (lat.box.volume / n) ** (1.0 / ndim)
     state = make_state(x, v, m, P0 / ((GAMMA - 1) * RHO0), h0, alpha=float(params.alpha_min),
                        **field_potentials.state_field(values["induction"], B, A_z))
