@@ -62,9 +62,8 @@ def _root_sums(h, m, x, idx, box: Box, kernel: Kernel, ndim: int):
     """Σ_b m_b W_ab, Σ_b m_b ∂W_ab/∂h_a and Σ_b m_b ∂²W_ab/∂h_a² at h_a, one pass."""
 
     def derivatives(r):
-        """(W, ∂W/∂h, ∂²W/∂h²): the second derivative as the tangent of the first."""
-        w, _, _ = kernel.w_dw(r, h, ndim)
-        dwdh, d2wdh2 = jax.jvp(lambda s: kernel.w_dw(r, s, ndim)[2], (h,), (jnp.ones_like(h),))
+        """(W, ∂W/∂h, ∂²W/∂h²): the second derivative as the h-tangent of the first."""
+        (w, _, dwdh), (_, _, d2wdh2) = jax.jvp(lambda s: kernel.w_dw(r, s, ndim), (h,), (jnp.ones_like(h),))
         return w, dwdh, d2wdh2
 
     def body(c, nb):
@@ -74,9 +73,8 @@ def _root_sums(h, m, x, idx, box: Box, kernel: Kernel, ndim: int):
     return neighbour_loop(x, idx, box, body, tuple(m * di for di in derivatives(jnp.zeros_like(h))))
 
 
-def _residual(h, m, hfact, x, idx, box, kernel, ndim):
-    """g(h) and g'(h) of the module docstring."""
-    rho_sum, drho_dh = _sums(h, m, x, idx, box, kernel, ndim)
+def _residual(h, m, hfact, rho_sum, drho_dh, ndim):
+    """g(h) and g'(h) of the module docstring from the sums at h."""
     rho_h = m * (hfact / h) ** ndim
     return rho_sum - rho_h, drho_dh + ndim * rho_h / h
 
@@ -96,7 +94,7 @@ def solve_density(h0, m, hfact, x, idx, box: Box, kernel: Kernel, ndim: int, tol
 
     def body(carry):
         h, lo, hi, it, done = carry
-        g, dg = _residual(h, m_s, hfact_s, x_s, idx, box, kernel, ndim)
+        g, dg = _residual(h, m_s, hfact_s, *_sums(h, m_s, x_s, idx, box, kernel, ndim), ndim)
         # g < 0 ⇔ h below the root (ρ_h falls faster than ρ_sum as h grows)
         lo = jnp.where(g < 0, h, lo)
         hi = jnp.where(g > 0, h, hi)
@@ -116,9 +114,7 @@ def solve_density(h0, m, hfact, x, idx, box: Box, kernel: Kernel, ndim: int, tol
     # one differentiable Newton step from the root: value unchanged to O(tol²),
     # derivative = implicit-function derivative
     rho_sum, drho_dh_star, d2rho_dh2 = _root_sums(h_star, m, x, idx, box, kernel, ndim)
-    rho_h = m * (hfact / h_star) ** ndim
-    g = rho_sum - rho_h
-    dg = drho_dh_star + ndim * rho_h / h_star
+    g, dg = _residual(h_star, m, hfact, rho_sum, drho_dh_star, ndim)
     h = h_star - g / dg
     # Σ m ∂W/∂h at the differentiable h, to first order about h* (module docstring)
     drho_dh = drho_dh_star + d2rho_dh2 * (h - h_star)

@@ -476,8 +476,9 @@ def run(scene: Scene, t_end: float, *, chunk_steps: int = 50, max_steps: int = 1
     # the chunks reuse the carry's buffers (advance_in_place) unless on_chunk may keep
     # references to it; they start from a copy, so that nothing the caller holds (the
     # scene's arrays, which prepare's carry may share, or ``initial``) is overwritten
-    chunk = advance if on_chunk is not None else advance_in_place
-    if on_chunk is None:
+    donate = on_chunk is None
+    chunk = advance_in_place if donate else advance
+    if donate:
         carry = jax.tree.map(jnp.copy, carry)
     if dt_min is None:
         dt_min = 1e-10 * float(carry.dt)
@@ -496,7 +497,7 @@ def run(scene: Scene, t_end: float, *, chunk_steps: int = 50, max_steps: int = 1
     for target in targets:
         while float(carry.state.time) < target:
             steps_before, tw = int(carry.n_steps), _time.perf_counter()
-            if on_chunk is None:
+            if donate:
                 carry = _distinct_buffers(carry)
             carry = chunk(carry, scene.params, target, dt_min, scene.config, chunk_steps)
             code = int(carry.status.code)

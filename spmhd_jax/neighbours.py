@@ -205,6 +205,11 @@ def _tree_coordinates(x, box: Box, rq_max):
     return xt, (boxsize if any(box.periodic) else None)
 
 
+def _index_dtype(n):
+    """The host search's particle-index type: int32 unless N needs more."""
+    return np.int32 if n < 2**31 - 1 else np.int64
+
+
 def _pair_distance_squared(x, pi, pj, box: Box):
     """Host: |r_ij|² of the pairs (pi, pj) (intp arrays), minimum image computed as
     ``Box.minimum_image`` does, one axis at a time (the (P, ndim) temporaries would cost
@@ -240,7 +245,7 @@ def _native_pairs(x, h, box: Box, factor):
     if nlev > _MAX_LEVELS:
         ratio = (hmax / hmin) ** (1.0 / _MAX_LEVELS) * (1 + 1e-12)
         nlev = _MAX_LEVELS
-    idt = np.int32 if n < 2**31 - 1 else np.int64
+    idt = _index_dtype(n)
     if nlev == 1:
         p = cKDTree(xt, boxsize=boxsize).query_pairs(rq_max, output_type="ndarray")
         pi, pj = p[:, 0].astype(idt), p[:, 1].astype(idt)
@@ -295,7 +300,7 @@ except ImportError:  # pragma: no cover
 def _group_rows(rows, cols, n):
     """Group ``cols`` by ``rows``: (indptr (n+1,), cols ordered by row)."""
     nnz = rows.size
-    it = np.int32 if max(nnz, n) < 2**31 - 1 else np.int64
+    it = _index_dtype(max(nnz, n))
     if _coo_tocsr is not None:
         try:
             indptr = np.empty(n + 1, it)
@@ -386,7 +391,7 @@ def _native_pairs_parallel(x, h, box: Box, factor, n_threads):
         return _native_pairs(x, h, box, factor)
     label, members = _slabs(x, box, width, n_slabs)
 
-    idt = np.int32 if n < 2**31 - 1 else np.int64
+    idt = _index_dtype(n)
     label = label.astype(np.int8)   # n_slabs <= _MAX_SEARCH_THREADS: small pair temporaries
 
     def search(k):
@@ -401,9 +406,7 @@ def _native_pairs_parallel(x, h, box: Box, factor, n_threads):
 
     with ThreadPoolExecutor(n_slabs) as pool:
         parts = list(pool.map(search, range(n_slabs)))
-    pi = np.concatenate([p[0] for p in parts])
-    pj = np.concatenate([p[1] for p in parts])
-    return pi, pj
+    return np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts])
 
 
 def _host_native(x, h, *, box: Box, factor: float, K: int):

@@ -67,6 +67,14 @@ def test_omega_matches_autodiff(ndim):
         assert abs(omega - float(dens.omega[a])) < 1e-9
 
 
+def _perturbed_2d_lattice(n, seed):
+    """A 2D n² lattice perturbed by 1/4 spacing, equal masses, and an M4 neighbour list
+    covering h up to 1.6 spacings (room for any h the solves below visit)."""
+    lat = make_lattice("cubic", (0.0, 0.0), (1.0, 1.0), 1.0 / n, perturbation=0.25 / n, seed=seed)
+    nl = NeighbourSearch(box=lat.box, kernel_radius=get_kernel("m4").radius).allocate(lat.x, np.full(lat.n, 1.6 / n))
+    return lat, np.full(lat.n, 1.0 / lat.n), nl
+
+
 def test_omega_at_phantom_tolerance_is_the_grad_h_term_at_the_returned_h():
     """At h_tol = 1e-4 the solve's one final pass gives Ω from Σ m ∂W/∂h expanded about
     the root h* to first order; at the returned h it equals the exact grad-h term to
@@ -74,10 +82,7 @@ def test_omega_at_phantom_tolerance_is_the_grad_h_term_at_the_returned_h():
     below 1e-12."""
     kernel = get_kernel("m4")
     n = 16
-    lat = make_lattice("cubic", (0.0, 0.0), (1.0, 1.0), 1.0 / n, perturbation=0.25 / n, seed=7)
-    m = np.full(lat.n, 1.0 / lat.n)
-    search = NeighbourSearch(box=lat.box, kernel_radius=kernel.radius)
-    nl = search.allocate(lat.x, np.full(lat.n, 1.6 / n))
+    lat, m, nl = _perturbed_2d_lattice(n, seed=7)
     rng = np.random.default_rng(1)
     h0 = 1.2 / n * (1 + 0.05 * rng.uniform(-1, 1, lat.n))
     dens = solve_density(jnp.asarray(h0), jnp.asarray(m), jnp.asarray(1.2), jnp.asarray(lat.x), nl.idx,
@@ -94,10 +99,7 @@ def test_omega_derivative_is_the_derivative_of_the_solve():
     mode) equals central finite differences of the solve: it needs the ∂²ρ/∂h² dh/dθ term."""
     kernel = get_kernel("m4")
     n = 12
-    lat = make_lattice("cubic", (0.0, 0.0), (1.0, 1.0), 1.0 / n, perturbation=0.25 / n, seed=4)
-    m = np.full(lat.n, 1.0 / lat.n)
-    search = NeighbourSearch(box=lat.box, kernel_radius=kernel.radius)
-    nl = search.allocate(lat.x, np.full(lat.n, 1.6 / n))
+    lat, m, nl = _perturbed_2d_lattice(n, seed=4)
     weights = jnp.asarray(np.random.default_rng(3).uniform(0.5, 1.5, lat.n))
 
     def objective(hfact, shift):
@@ -176,10 +178,7 @@ def test_lattice_density_in_3d_close_packed():
 def test_h_derivative_is_the_implicit_function_derivative():
     """d h_a/d h_fact through the solve equals central finite differences of the solve."""
     kernel = get_kernel("m4")
-    lat = make_lattice("cubic", (0.0, 0.0), (1.0, 1.0), 1.0 / 12, perturbation=0.25 / 12, seed=2)
-    m = np.full(lat.n, 1.0 / lat.n)
-    search = NeighbourSearch(box=lat.box, kernel_radius=kernel.radius)
-    nl = search.allocate(lat.x, np.full(lat.n, 1.6 / 12))
+    lat, m, nl = _perturbed_2d_lattice(12, seed=2)
     def total_h(hfact):
         d = solve_density(jnp.full(lat.n, 1.2 / 12), jnp.asarray(m), hfact, jnp.asarray(lat.x), nl.idx,
                           lat.box, kernel, 2, 1e-12, 100)
