@@ -5,7 +5,9 @@ os.environ.setdefault("XLA_PYTHON_CLIENT_PREALLOCATE", "false")
 # The suite is dominated by XLA's compile time (many small programs, each run for a few
 # steps), so it builds them with the legacy elemental emitters at LLVM -O0: compile
 # time falls ~3.5x, run time rises ~2-3x.  The program semantics are the same (no fast
-# math either way); `XLA_FLAGS=" " pytest ...` tests the production code generation.
+# math either way).  Setting XLA_FLAGS yourself replaces these: XLA's own defaults are
+# `XLA_FLAGS=--xla_backend_optimization_level=3 pytest ...` (the production code
+# generation; an empty or blank XLA_FLAGS is read by XLA as a file name and aborts).
 os.environ.setdefault("XLA_FLAGS", "--xla_backend_optimization_level=0 --xla_cpu_use_fusion_emitters=false")
 
 import jax  # noqa: E402
