@@ -112,11 +112,14 @@ def measure(kind: str, n: int, layers: int, lattice: str, steps: int, dtype: str
 
     out = None
     for _ in range(6):
-        carry = jax.block_until_ready(compiled(carry, params, t_end, 0.0))   # warm-up chunk
+        # a donated carry may not hold one buffer twice (a list rebuilt or reallocated at
+        # state.x can share its buffer): copied as integrate.run does before each chunk
+        carry = jax.block_until_ready(compiled(integrate._distinct_buffers(carry), params, t_end, 0.0))   # warm-up chunk
         if int(carry.status.code) == integrate.NEIGHBOUR_OVERFLOW:
             carry, compiled = reallocated(carry)
             continue
         steps0, builds0 = int(carry.n_steps), int(carry.n_builds)   # carry is donated below
+        carry = integrate._distinct_buffers(carry)
         c0, w0 = time.process_time(), time.perf_counter()
         out = jax.block_until_ready(compiled(carry, params, t_end, 0.0))
         wall, cpu = time.perf_counter() - w0, time.process_time() - c0
