@@ -45,8 +45,9 @@ class Density(eqx.Module):
     converged: jnp.ndarray  # scalar bool: every particle within h_tol
 
 
-def _sums(h, m, x, idx, box: Box, kernel: Kernel, ndim: int):
-    """Σ_b m_b W_ab(h_a) and Σ_b m_b ∂W_ab(h_a)/∂h_a, self term included."""
+def _sums(h, m, x, idx_t, box: Box, kernel: Kernel, ndim: int):
+    """Σ_b m_b W_ab(h_a) and Σ_b m_b ∂W_ab(h_a)/∂h_a, self term included (``idx_t``: the
+    rows slot-major, (K, N))."""
     w0, _, dwdh0 = kernel.w_dw(jnp.zeros_like(h), h, ndim)
 
     def body(c, nb):
@@ -55,11 +56,12 @@ def _sums(h, m, x, idx, box: Box, kernel: Kernel, ndim: int):
         mb = jnp.where(nb.valid, gather(m, nb.j), 0.0)
         return rho_sum + mb * w, drho_dh + mb * dwdh
 
-    return neighbour_loop(x, idx, box, body, (m * w0, m * dwdh0))
+    return neighbour_loop(x, idx_t, box, body, (m * w0, m * dwdh0), slot_major=True)
 
 
-def _root_sums(h, m, x, idx, box: Box, kernel: Kernel, ndim: int):
-    """Σ_b m_b W_ab, Σ_b m_b ∂W_ab/∂h_a and Σ_b m_b ∂²W_ab/∂h_a² at h_a, one pass."""
+def _root_sums(h, m, x, idx_t, box: Box, kernel: Kernel, ndim: int):
+    """Σ_b m_b W_ab, Σ_b m_b ∂W_ab/∂h_a and Σ_b m_b ∂²W_ab/∂h_a² at h_a, one pass
+    (``idx_t`` slot-major, (K, N))."""
 
     def derivatives(r):
         """(W, ∂W/∂h, ∂²W/∂h²): the second derivative as the h-tangent of the first."""
@@ -70,7 +72,8 @@ def _root_sums(h, m, x, idx, box: Box, kernel: Kernel, ndim: int):
         mb = jnp.where(nb.valid, gather(m, nb.j), 0.0)
         return tuple(ci + mb * di for ci, di in zip(c, derivatives(nb.r)))
 
-    return neighbour_loop(x, idx, box, body, tuple(m * di for di in derivatives(jnp.zeros_like(h))))
+    return neighbour_loop(x, idx_t, box, body, tuple(m * di for di in derivatives(jnp.zeros_like(h))),
+                          slot_major=True)
 
 
 def _residual(h, m, hfact, rho_sum, drho_dh, ndim):
@@ -86,6 +89,7 @@ def solve_density(h0, m, hfact, x, idx, box: Box, kernel: Kernel, ndim: int, tol
     ``x`` (N, d) positions, ``idx`` (N, K) neighbour rows covering R max(h_a, h_b).
     """
     h0 = jax.lax.stop_gradient(h0)
+    idx_t = idx.T   # once for all the passes (neighbour_loop)
     m_s, hfact_s, x_s = (jax.lax.stop_gradient(a) for a in (m, hfact, x))
 
     def cond(carry):
@@ -94,7 +98,7 @@ def solve_density(h0, m, hfact, x, idx, box: Box, kernel: Kernel, ndim: int, tol
 
     def body(carry):
         h, lo, hi, it, done = carry
-        g, dg = _residual(h, m_s, hfact_s, *_sums(h, m_s, x_s, idx, box, kernel, ndim), ndim)
+        g, dg = _residual(h, m_s, hfact_s, *_sums(h, m_s, x_s, idx_t, box, kernel, ndim), ndim)
         # g < 0 ⇔ h below the root (ρ_h falls faster than ρ_sum as h grows)
         lo = jnp.where(g < 0, h, lo)
         hi = jnp.where(g > 0, h, hi)
@@ -113,7 +117,7 @@ def solve_density(h0, m, hfact, x, idx, box: Box, kernel: Kernel, ndim: int, tol
 
     # one differentiable Newton step from the root: value unchanged to O(tol²),
     # derivative = implicit-function derivative
-    rho_sum, drho_dh_star, d2rho_dh2 = _root_sums(h_star, m, x, idx, box, kernel, ndim)
+    rho_sum, drho_dh_star, d2rho_dh2 = _root_sums(h_star, m, x, idx_t, box, kernel, ndim)
     g, dg = _residual(h_star, m, hfact, rho_sum, drho_dh_star, ndim)
     h = h_star - g / dg
     # Σ m ∂W/∂h at the differentiable h, to first order about h* (module docstring)

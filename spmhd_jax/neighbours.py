@@ -94,7 +94,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .box import Box
-from .operators import neighbour_loop
+from .operators import gather, neighbour_loop
 
 BACKENDS = ("native", "jaxmd")
 
@@ -741,7 +741,7 @@ def support_rows(x, h, nl: NeighbourList, box: Box, kernel_radius: float):
 
     def body(c, nb):
         out, cnt = c
-        inside = nb.valid & (nb.r < kernel_radius * jnp.maximum(h, jnp.take(h, nb.j)))
+        inside = nb.valid & (nb.r < kernel_radius * jnp.maximum(h, gather(h, nb.j)))
         out = out.at[jnp.where(inside, cnt, Ks), rows].set(nb.j, mode="drop")
         return out, cnt + inside.astype(jnp.int32)
 

@@ -50,24 +50,32 @@ def safe_sqrt(x):
 def gather(arr, j):
     """``arr[..., j]``: the neighbours' values of a per-particle array.
 
+    ``j`` must lie in [0, N): ``neighbour_loop``'s ``nb.j`` always does (padding is
+    replaced by the particle itself), so the gather is told so (``promise_in_bounds``)
+    and XLA does no masking (11 % of the force pass: a fill-mode gather adds a bounds
+    mask and a select per gathered value).
     Scalars are (N,); vectors are passed component-major, (c, N), and gathered one
     component at a time: XLA on CPU gathers and vectorises 1D arrays several times
     faster than rows of an (N, c) array (measured 12.6 vs 3.7 ns per pair for the
     pair geometry alone).
     """
     if arr.ndim == 1:
-        return jnp.take(arr, j, mode="fill", fill_value=0)
-    return jnp.stack([jnp.take(a, j, mode="fill", fill_value=0) for a in arr])
+        return arr.at[j].get(mode="promise_in_bounds")
+    return jnp.stack([a.at[j].get(mode="promise_in_bounds") for a in arr])
 
 
-def neighbour_loop(x, idx, box: Box, body, carry):
+def neighbour_loop(x, idx, box: Box, body, carry, *, slot_major=False):
     """``carry = body(carry, nb)`` for each of the K neighbour slots of ``idx``.
 
-    ``x`` is (N, d); inside the loop vectors are component-major (d, N).
+    ``x`` is (N, d); inside the loop vectors are component-major (d, N).  ``idx`` is
+    (N, K), or (K, N) with ``slot_major=True``: the loop visits the rows slot by slot,
+    so it transposes (N, K) rows first (11 ms for 27,648 × 110 int32 indices, once per
+    call: a caller that runs several passes over one set of rows, like the density
+    iteration, transposes once and passes them slot-major).
     """
-    n, n_slots = idx.shape
+    idx_t = idx if slot_major else idx.T  # (K, N): each slot a contiguous vector
+    n_slots, n = idx_t.shape
     self_idx = jnp.arange(n, dtype=idx.dtype)
-    idx_t = idx.T  # (K, N): each slot a contiguous vector
     x_t = x.T
     L = [float(v) for v in box.size]
 
