@@ -242,3 +242,34 @@ def test_support_overflow_is_reallocated_and_nothing_is_lost(monkeypatch):
     assert len(support_capacities) >= 2 and support_capacities[-1] > support_capacities[0]
     np.testing.assert_allclose(np.asarray(result.state.x), np.asarray(reference.state.x), rtol=0, atol=1e-12)
     np.testing.assert_allclose(np.asarray(result.state.u), np.asarray(reference.state.u), rtol=1e-12)
+
+
+def test_density_guess_from_the_continuity_equation():
+    """The density solve starts each step from ``integrate.predicted_h``: h exp(Δt ∇·v/d),
+    ∇·v of the step's first rates.  On the 2D Orszag-Tang vortex (32², a few steps in)
+    that guess is more than 5x closer to the solved h at the drifted positions than the
+    old h, the solve from it needs fewer Newton iterations, and it ends at the same h
+    (the converged root does not depend on the guess: 1e-12 relative).  The exponent is
+    bounded by ±0.2 and a non-finite ∇·v leaves h as it is (the guess is not where a
+    failure is reported)."""
+    from spmhd_jax.density import solve_density
+
+    scene = setups.make_scene("orszag-tang", ndim=2, nx=32)
+    config, params = scene.config, scene.params
+    carry = integrate.advance(integrate.prepare(scene), params, 1e9, 0.0, config, 4)
+    s, r, dt = carry.state, carry.rates, carry.dt
+    x_new = config.box.wrap(s.x + dt * (s.v + 0.5 * dt * r.dvdt)[:, :2])
+
+    def solve(h0):
+        return solve_density(h0, s.m, params.hfact, x_new, carry.nl.idx, config.box, config.kernel_fn, 2,
+                             config.h_tol, config.h_max_iter)
+
+    guess = integrate.predicted_h(s.h, r.divv, dt, 2)
+    from_old, from_guess = solve(s.h), solve(guess)
+    err = lambda h0: float(jnp.max(jnp.abs(h0 - from_old.h) / from_old.h))
+    assert err(guess) < 0.2 * err(s.h), (err(guess), err(s.h))
+    assert int(from_guess.n_iter) < int(from_old.n_iter)
+    np.testing.assert_allclose(np.asarray(from_guess.h), np.asarray(from_old.h), rtol=1e-12)
+    h = jnp.ones(3)
+    bounded = integrate.predicted_h(h, jnp.array([1e3, -1e3, jnp.nan]), 1.0, 2)
+    np.testing.assert_allclose(np.asarray(bounded), [np.exp(0.2), np.exp(-0.2), 1.0], rtol=1e-15)
