@@ -55,11 +55,10 @@ count; every candidate is then filtered with (1) computed exactly as
 (scipy's C++ COO→CSR counting sort, or a 16-bit radix argsort if that private helper
 is missing; no Python loop over particles).  With several cores the box is cut into
 equal-count slabs along its longest axis, one per core (at most 8), each searched in its
-own thread with a halo of width (1+s) R max(h) (cKDTree and numpy release the GIL); a
-slab keeps its own pairs and those to slabs of higher label, so the pair set is the
-one-tree set exactly, but the order of the entries in a row (hence the last bits of
-the sums) depends on the number of cores.  On the 2-core machine this takes the search
-from 7.9 to 5.5 µs per particle (3D Orszag-Tang slab, 113,664 particles).  Measured on the 2-core development
+own thread with a halo of width (1+s) R max(h) (cKDTree and numpy release the GIL); each
+slab fills the rows of its own particles (every partner of one is in the slab or its
+halo), so the rows hold the one-tree pair set exactly, but the order of the entries in a
+row (hence the last bits of the sums) depends on the number of cores.  Measured on the 2-core development
 machine (``python -m benchmarks.neighbours``): ~8–15 µs per particle per rebuild,
 versus ~50 µs wall / ~70 µs CPU and ~10× the memory for ``jaxmd``.  Open axes of a
 mixed box are given a tree box larger than the particle extent plus twice the search
@@ -317,16 +316,20 @@ def _group_rows(rows, cols, n):
 
 
 def _pad_rows(pi, pj, n, K):
-    """Symmetric padded rows (n, K) and true counts (n,) from unordered pairs (rows
-    filled in blocks, so that the index temporaries stay small)."""
-    rows = np.concatenate([pi, pj])
-    cols = np.concatenate([pj, pi])
-    indptr, grouped = _group_rows(rows, cols, n)
+    """Symmetric padded rows (n, K) and true counts (n,) from unordered pairs."""
+    return _fill_rows(np.concatenate([pi, pj]), np.concatenate([pj, pi]), n, K, n)
+
+
+def _fill_rows(rows, cols, n_rows, K, pad):
+    """Padded rows (n_rows, K) and counts (n_rows,) of the directed entries (rows[e],
+    cols[e]), each row's entries in input order (the first K kept), padded with ``pad``;
+    rows filled in blocks, so that the index temporaries stay small."""
+    indptr, grouped = _group_rows(rows, cols, n_rows)
     del rows, cols
     count = np.diff(indptr).astype(np.int32)
-    idx = np.full((n, K), n, dtype=np.int32)
-    for a0 in range(0, n, _FILL_BLOCK):
-        a1 = min(n, a0 + _FILL_BLOCK)
+    idx = np.full((n_rows, K), pad, dtype=np.int32)
+    for a0 in range(0, n_rows, _FILL_BLOCK):
+        a1 = min(n_rows, a0 + _FILL_BLOCK)
         e0, e1 = int(indptr[a0]), int(indptr[a1])
         c = count[a0:a1]
         # entry e of the grouped array (row a, rank e - indptr[a]) goes to (a, rank)
@@ -375,6 +378,13 @@ def _slabs(x, box: Box, width, n_slabs):
     return label, members
 
 
+def _slab_count(x, box: Box, width, n_threads):
+    """Slabs for the parallel search: at most ``n_threads``, each at least four halo
+    widths thick along the longest axis and holding _MIN_SLAB_PARTICLES particles."""
+    extent = max(box.size[k] if box.periodic[k] else float(np.ptp(x[:, k])) for k in range(box.ndim))
+    return min(n_threads, int(extent / (4.0 * width)), x.shape[0] // _MIN_SLAB_PARTICLES)
+
+
 def _native_pairs_parallel(x, h, box: Box, factor, n_threads):
     """``_native_pairs`` split over ``n_threads`` slabs searched in parallel threads (the
     k-d tree queries and numpy's large array operations release the GIL).  Slab k searches
@@ -385,8 +395,7 @@ def _native_pairs_parallel(x, h, box: Box, factor, n_threads):
     halos or N is small."""
     n = x.shape[0]
     width = factor * float(h.max()) * (1 + 1e-6)
-    extent = max(box.size[k] if box.periodic[k] else float(np.ptp(x[:, k])) for k in range(box.ndim))
-    n_slabs = min(n_threads, int(extent / (4.0 * width)), n // _MIN_SLAB_PARTICLES)
+    n_slabs = _slab_count(x, box, width, n_threads)
     if n_slabs < 2:
         return _native_pairs(x, h, box, factor)
     label, members = _slabs(x, box, width, n_slabs)
@@ -409,6 +418,36 @@ def _native_pairs_parallel(x, h, box: Box, factor, n_threads):
     return np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts])
 
 
+def _native_rows_parallel(x, h, box: Box, factor, K, n_threads):
+    """Padded rows (N, K) and counts of the pairs of ``_native_pairs``, the slabs of
+    ``_native_pairs_parallel`` searched and their rows filled in parallel threads: slab k
+    fills the rows of its own particles from every pair of its search that has one of
+    them (a pair across two slabs is found by both, so no merge is needed; row order:
+    each slab's pair order).  The row fill was the serial 0.25 of the host search."""
+    n = x.shape[0]
+    width = factor * float(h.max()) * (1 + 1e-6)
+    n_slabs = _slab_count(x, box, width, n_threads)
+    if n_slabs < 2:
+        return _pad_rows(*_native_pairs(x, h, box, factor), n, K)
+    _, members = _slabs(x, box, width, n_slabs)
+    idt = _index_dtype(n)
+    idx = np.empty((n, K), np.int32)
+    count = np.empty(n, np.int32)
+
+    def fill(k):
+        own, halo = members[k]
+        sub = np.concatenate([own, halo]).astype(idt)
+        pi, pj = _native_pairs(x[sub], h[sub], box, factor)
+        rows, cols = np.concatenate([pi, pj]), np.concatenate([pj, pi])
+        del pi, pj
+        mine = rows < len(own)       # sub starts with the slab's own particles
+        idx[own], count[own] = _fill_rows(rows[mine], sub[cols[mine]], len(own), K, n)
+
+    with ThreadPoolExecutor(n_slabs) as pool:
+        list(pool.map(fill, range(n_slabs)))
+    return idx, count
+
+
 def _host_native(x, h, *, box: Box, factor: float, K: int):
     """pure_callback body: (idx (N, K) int32, count (N,) int32)."""
     x = np.asarray(x, dtype=np.float64)
@@ -416,8 +455,7 @@ def _host_native(x, h, *, box: Box, factor: float, K: int):
     n = x.shape[0]
     if not (np.all(np.isfinite(x)) and np.all(np.isfinite(h)) and np.all(h > 0)):
         return np.full((n, K), n, np.int32), np.full((n,), K + 1, np.int32)
-    pi, pj = _native_pairs_parallel(x, h, box, factor, _search_threads())
-    return _pad_rows(pi, pj, n, K)
+    return _native_rows_parallel(x, h, box, factor, K, _search_threads())
 
 
 # ----------------------------------------------------------------------------------

@@ -444,6 +444,38 @@ def test_parallel_slab_search_finds_the_same_pairs(kind):
         np.testing.assert_array_equal(got, ref)         # the same pairs, each once
 
 
+@pytest.mark.parametrize("kind", ["periodic", "mixed"])
+def test_parallel_row_fill_gives_the_one_tree_rows(kind):
+    """``_native_rows_parallel`` (each slab fills its own particles' rows): every row holds
+    the entries of the one-tree rows (as a set: the order is the slabs'), with the true
+    counts, for 2, 3 and 4 slabs and h over several levels; with a capacity below the
+    largest count the counts stay the true ones and each truncated row is K entries of
+    the full row."""
+    from spmhd_jax import neighbours as nbm
+
+    rng = np.random.default_rng(7)
+    n = 24_000
+    box = box_of(3, kind)
+    x = np.asarray(box.lo) + rng.random((n, 3)) * np.asarray(box.size)
+    h = 0.008 * (1.0 + 2.0 * rng.random(n))
+    factor = R_KERNEL * (1 + SKIN)
+    pi, pj = nbm._native_pairs(x, h, box, factor)
+    counts = np.bincount(np.concatenate([pi, pj]), minlength=n)
+    K = int(counts.max())
+    ref, ref_count = nbm._pad_rows(pi, pj, n, K)
+    for threads in (2, 3, 4):
+        assert nbm._slab_count(x, box, factor * h.max() * (1 + 1e-6), threads) == threads
+        idx, count = nbm._native_rows_parallel(x, h, box, factor, K, threads)
+        np.testing.assert_array_equal(count, ref_count)
+        np.testing.assert_array_equal(np.sort(idx, axis=1), np.sort(ref, axis=1))
+    K_small = int(np.median(counts))
+    idx, count = nbm._native_rows_parallel(x, h, box, factor, K_small, 2)
+    np.testing.assert_array_equal(count, ref_count)
+    full = np.where(ref < n, ref, -1)
+    for a in rng.choice(np.flatnonzero(counts > K_small), 50, replace=False):
+        assert np.all(idx[a] < n) and set(idx[a]) <= set(full[a])
+
+
 def test_parallel_slab_search_falls_back_for_thin_boxes_and_few_particles():
     """One slab (the plain search, bit for bit) when the box is thinner than four halo
     widths along its longest axis or the slabs would hold fewer than 5000 particles."""
