@@ -72,14 +72,22 @@ def neighbour_loop(x, idx, box: Box, body, carry, *, slot_major=False):
     so it transposes (N, K) rows first (11 ms for 27,648 × 110 int32 indices, once per
     call: a caller that runs several passes over one set of rows, like the density
     iteration, transposes once and passes them slot-major).
+
+    A slot that is padding in every row is skipped (``lax.cond``): the capacity is
+    chosen above the largest count (``NeighbourSearch.allocate``'s margin), so the last
+    slots are padding until some row grows into them (3D Orszag-Tang slab at t = 0: 56 of
+    the 73 support slots used, the force pass 7.3 -> 4.0 µs per particle), and padding adds
+    exact zeros, so skipping it changes no sum.  Under ``vmap`` with batched rows the
+    cond becomes a select and every slot is visited, as without the test.
     """
     idx_t = idx if slot_major else idx.T  # (K, N): each slot a contiguous vector
     n_slots, n = idx_t.shape
     self_idx = jnp.arange(n, dtype=idx.dtype)
     x_t = x.T
     L = [float(v) for v in box.size]
+    used = jnp.any(idx_t < n, axis=1)     # (K,): the slots with at least one real pair
 
-    def slot(k, c):
+    def visit(k, c):
         col = jax.lax.dynamic_index_in_dim(idx_t, k, axis=0, keepdims=False)
         valid = col < n
         j = jnp.where(valid, col, self_idx)
@@ -94,6 +102,9 @@ def neighbour_loop(x, idx, box: Box, body, carry, *, slot_major=False):
         dx = jnp.stack(comps)
         rhat = jnp.stack([d * inv_r for d in comps])
         return body(c, Neighbour(j=j, valid=valid, dx=dx, r=r, rhat=rhat))
+
+    def slot(k, c):
+        return jax.lax.cond(used[k], lambda c: visit(k, c), lambda c: c, c)
 
     return jax.lax.fori_loop(0, n_slots, slot, carry)
 

@@ -517,3 +517,40 @@ def test_support_rows_keep_exactly_the_pairs_inside_the_kernel_supports(ndim, ki
     tight = search.allocate(x, h, support_capacity=int(counts.max()) - 1)
     _, nl_t = search.support_rows(jnp.asarray(x), jnp.asarray(h), tight)
     assert bool(nl_t.overflow) and int(jnp.max(nl_t.excess)) == 1
+
+
+def test_neighbour_loop_skips_the_slots_that_are_padding_in_every_row():
+    """operators.neighbour_loop visits only the slots with at least one real pair (a
+    counter in the carry counts the visits) and the sums over rows padded with 20 more
+    all-padding slots are the same bits; forward and reverse derivatives through the
+    skipping loop equal those without the extra slots."""
+    from spmhd_jax.operators import gather, neighbour_loop
+
+    box = box_of(3, "periodic")
+    rng = np.random.default_rng(3)
+    x = jnp.asarray(rng.random((600, 3)))
+    h = jnp.full(600, 0.09)
+    search = NeighbourSearch(box, R_KERNEL, SKIN)
+    nl = search.allocate(x, h)
+    n, K = nl.idx.shape
+    used = int(np.max(np.asarray(nl.count)))
+    assert used < K
+    padded = jnp.concatenate([nl.idx, jnp.full((n, 20), n, nl.idx.dtype)], axis=1)
+    m = jnp.asarray(rng.random(n) + 0.5)
+
+    def sums(m, idx):
+        def body(c, nb):
+            s, visits = c
+            w = jnp.where(nb.valid, gather(m, nb.j) * jnp.exp(-nb.r / 0.09), 0.0)
+            return s + w, visits + 1
+        return neighbour_loop(x, idx, box, body, (jnp.zeros(n), jnp.int32(0)))
+
+    s_list, v_list = jax.jit(sums)(m, nl.idx)
+    s_pad, v_pad = jax.jit(sums)(m, padded)
+    assert int(v_list) == int(v_pad) == used
+    np.testing.assert_array_equal(np.asarray(s_list), np.asarray(s_pad))
+    f = lambda idx: lambda m: jnp.sum(sums(m, idx)[0] ** 2)
+    np.testing.assert_array_equal(np.asarray(jax.grad(f(nl.idx))(m)), np.asarray(jax.grad(f(padded))(m)))
+    t = jnp.ones(n)
+    np.testing.assert_array_equal(np.asarray(jax.jvp(f(nl.idx), (m,), (t,))[1]),
+                                  np.asarray(jax.jvp(f(padded), (m,), (t,))[1]))
