@@ -341,7 +341,7 @@ def _fill_rows(rows, cols, n_rows, K, pad):
 
 
 def _search_threads() -> int:
-    """Cores this process may use (the slabs of ``_native_pairs_parallel``), at most 8."""
+    """Cores this process may use (the slabs of ``_native_rows_parallel``), at most 8."""
     try:
         cores = len(os.sched_getaffinity(0))
     except AttributeError:  # pragma: no cover (not Linux)
@@ -351,8 +351,8 @@ def _search_threads() -> int:
 
 def _slabs(x, box: Box, width, n_slabs):
     """Split the particles into ``n_slabs`` slabs of equal count along the box's longest
-    axis; returns (slab label per particle (N,), per slab the indices of its particles and
-    of its halo: the others within ``width`` of the slab along that axis, minimum image)."""
+    axis; returns per slab the indices of its particles and of its halo: the others
+    within ``width`` of the slab along that axis, minimum image."""
     extent = [box.size[k] if box.periodic[k] else float(np.ptp(x[:, k])) for k in range(box.ndim)]
     axis = int(np.argmax(extent))
     c = x[:, axis]
@@ -375,7 +375,7 @@ def _slabs(x, box: Box, width, n_slabs):
             dist = np.maximum(np.maximum(a - c, c - b), 0.0)
         halo = np.flatnonzero((dist < width) & (label != k))
         members.append((own, halo))
-    return label, members
+    return members
 
 
 def _slab_count(x, box: Box, width, n_threads):
@@ -385,51 +385,21 @@ def _slab_count(x, box: Box, width, n_threads):
     return min(n_threads, int(extent / (4.0 * width)), x.shape[0] // _MIN_SLAB_PARTICLES)
 
 
-def _native_pairs_parallel(x, h, box: Box, factor, n_threads):
-    """``_native_pairs`` split over ``n_threads`` slabs searched in parallel threads (the
-    k-d tree queries and numpy's large array operations release the GIL).  Slab k searches
-    its particles plus a halo of width factor·max(h) (every partner of its particles is
-    there: a pair has |r| < factor·max(h_a, h_b)); it keeps the pairs inside the slab and
-    those from the slab to a slab of higher label (so each pair once).  The same pair set
-    as ``_native_pairs``, in another order; one slab when the box is too thin for the
-    halos or N is small."""
-    n = x.shape[0]
-    width = factor * float(h.max()) * (1 + 1e-6)
-    n_slabs = _slab_count(x, box, width, n_threads)
-    if n_slabs < 2:
-        return _native_pairs(x, h, box, factor)
-    label, members = _slabs(x, box, width, n_slabs)
-
-    idt = _index_dtype(n)
-    label = label.astype(np.int8)   # n_slabs <= _MAX_SEARCH_THREADS: small pair temporaries
-
-    def search(k):
-        own, halo = members[k]
-        sub = np.concatenate([own, halo]).astype(idt)
-        pi, pj = _native_pairs(x[sub], h[sub], box, factor)
-        gi, gj = sub[pi], sub[pj]
-        del pi, pj
-        li, lj = label[gi], label[gj]
-        keep = (np.minimum(li, lj) == k) & ((li == k) | (lj == k))
-        return gi[keep], gj[keep]
-
-    with ThreadPoolExecutor(n_slabs) as pool:
-        parts = list(pool.map(search, range(n_slabs)))
-    return np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts])
-
-
 def _native_rows_parallel(x, h, box: Box, factor, K, n_threads):
-    """Padded rows (N, K) and counts of the pairs of ``_native_pairs``, the slabs of
-    ``_native_pairs_parallel`` searched and their rows filled in parallel threads: slab k
-    fills the rows of its own particles from every pair of its search that has one of
-    them (a pair across two slabs is found by both, so no merge is needed; row order:
-    each slab's pair order).  The row fill was the serial 0.25 of the host search."""
+    """Padded rows (N, K) and counts of the pairs of ``_native_pairs``, searched and
+    filled in ``n_threads`` slabs in parallel threads (the k-d tree queries and numpy's
+    large array operations release the GIL).  Slab k searches its particles plus a halo
+    of width factor·max(h) (every partner of its particles is there: a pair has
+    |r| < factor·max(h_a, h_b)) and fills the rows of its own particles from every pair
+    that has one of them (a pair across two slabs is found by both, so no merge is
+    needed; row order: each slab's pair order).  One slab, the one-tree search and
+    ``_pad_rows`` bit for bit, when the box is too thin for the halos or N is small."""
     n = x.shape[0]
     width = factor * float(h.max()) * (1 + 1e-6)
     n_slabs = _slab_count(x, box, width, n_threads)
     if n_slabs < 2:
         return _pad_rows(*_native_pairs(x, h, box, factor), n, K)
-    _, members = _slabs(x, box, width, n_slabs)
+    members = _slabs(x, box, width, n_slabs)
     idt = _index_dtype(n)
     idx = np.empty((n, K), np.int32)
     count = np.empty(n, np.int32)

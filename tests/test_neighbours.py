@@ -425,26 +425,6 @@ def test_row_assembly_fallback_matches_counting_sort(monkeypatch):
 
 
 @pytest.mark.parametrize("kind", ["periodic", "open", "mixed"])
-def test_parallel_slab_search_finds_the_same_pairs(kind):
-    """``_native_pairs_parallel`` (slabs searched by threads, with halos) gives exactly the
-    pair set of the one-tree search, each pair once, with h varying over several levels
-    (a factor 3) and 2, 3 and 4 slabs."""
-    from spmhd_jax import neighbours as nbm
-
-    rng = np.random.default_rng(5)
-    n = 24_000
-    box = box_of(3, kind)
-    x = np.asarray(box.lo) + rng.random((n, 3)) * np.asarray(box.size)
-    h = 0.015 * (1.0 + 2.0 * rng.random(n))
-    key = lambda i, j: np.sort(np.minimum(i, j).astype(np.int64) * n + np.maximum(i, j))
-    ref = key(*nbm._native_pairs(x, h, box, R_KERNEL * (1 + SKIN)))
-    assert len(np.unique(ref)) == len(ref) > 10 * n
-    for threads in (2, 3, 4):
-        got = key(*nbm._native_pairs_parallel(x, h, box, R_KERNEL * (1 + SKIN), threads))
-        np.testing.assert_array_equal(got, ref)         # the same pairs, each once
-
-
-@pytest.mark.parametrize("kind", ["periodic", "mixed"])
 def test_parallel_row_fill_gives_the_one_tree_rows(kind):
     """``_native_rows_parallel`` (each slab fills its own particles' rows): every row holds
     the entries of the one-tree rows (as a set: the order is the slabs'), with the true
@@ -486,8 +466,8 @@ def test_parallel_slab_search_falls_back_for_thin_boxes_and_few_particles():
     for n, h0 in ((3000, 0.05), (10_000, 0.11)):
         x = rng.random((n, 3))
         h = np.full(n, h0)
-        a = nbm._native_pairs(x, h, box, 2.3)
-        b = nbm._native_pairs_parallel(x, h, box, 2.3, 4)
+        a = nbm._pad_rows(*nbm._native_pairs(x, h, box, 2.3), n, 64)
+        b = nbm._native_rows_parallel(x, h, box, 2.3, 64, 4)
         np.testing.assert_array_equal(a[0], b[0])
         np.testing.assert_array_equal(a[1], b[1])
 
