@@ -9,7 +9,9 @@ Each (backend, case) runs in its own subprocess, so that its peak resident memor
 (``resource.getrusage(RUSAGE_SELF).ru_maxrss``, minus the value after imports and set
 up) is its own.  Build times are of the jitted ``NeighbourSearch.build`` after a
 warm-up call, the median of a few repeats, as wall time and as process CPU time (all
-threads).  jax-md cases whose candidate matrix (N × 3^d × cell capacity entries) is
+threads).  The native search appears as ``native/cells`` (its numba cell list, used
+where h is nearly uniform) or ``native/tree`` (its k-d tree, used for the contrast
+cases); on the lattices the tree is also timed on its own.  jax-md cases whose candidate matrix (N × 3^d × cell capacity entries) is
 predicted to need more than ``JAXMD_LIMIT_GB`` are skipped, with the prediction
 printed.
 
@@ -95,12 +97,19 @@ def child_build(backend, case, repeats):
     from spmhd_jax.box import Box
     from spmhd_jax.neighbours import NeighbourSearch
 
+    from spmhd_jax import cell_list
+
     if backend == "jaxmd":
         import jax_md  # noqa: F401  (import cost and memory not charged to the build)
     x, h, desc = scene(case)
     xj, hj = jax.numpy.asarray(x), jax.numpy.asarray(h)
     box = Box((0.0,) * 3, (1.0,) * 3, (True,) * 3)
-    search = NeighbourSearch(box, R_KERNEL, SKIN, backend)
+    search = NeighbourSearch(box, R_KERNEL, SKIN, "jaxmd" if backend == "jaxmd" else "native")
+    if backend == "tree":   # the native search's k-d tree, also where the cell list applies
+        cell_list.applies = lambda *args: False
+    path = None
+    if backend != "jaxmd":
+        path = "cells" if cell_list.applies(x, h, box, search.search_factor) else "tree"
     rss0 = _maxrss_bytes()
     t0 = time.perf_counter()
     nl = search.allocate(x, h)
@@ -121,7 +130,7 @@ def child_build(backend, case, repeats):
     count = np.asarray(out.count)
     assert not bool(out.overflow)
     return dict(
-        backend=backend, case=case, description=desc, n=n, capacity=nl.capacity,
+        backend=backend, native_path=path, case=case, description=desc, n=n, capacity=nl.capacity,
         mean_neighbours=float(count.mean()), max_neighbours=int(count.max()),
         build_wall_us_per_particle=float(np.median(walls)) / n * 1e6,
         build_cpu_us_per_particle=float(np.median(cpus)) / n * 1e6,
@@ -243,8 +252,10 @@ def main(argv=None):
         cases.insert(1, ("lattice64", 3))
     results, skipped = [], []
     bpp_jaxmd = None   # measured jax-md bytes per candidate entry, from the first case
-    for backend in ("native", "jaxmd"):
+    for backend in ("native", "tree", "jaxmd"):
         for case, reps in cases:
+            if backend == "tree" and not case.startswith("lattice"):
+                continue   # the contrast cases' native search is the tree already
             print(f"  running {backend:6s} {case} ...", file=sys.stderr, flush=True)
             if backend == "jaxmd":
                 x, h, _ = scene(case)
@@ -270,17 +281,18 @@ def main(argv=None):
     layout = run_child(["layout", "lattice32", "20"])
 
     # ---- table
-    hdr = (f"{'backend':7s} {'case':11s} {'N':>7s} {'K':>5s} {'<nb>':>6s} {'wall us/p':>10s} "
+    hdr = (f"{'backend':14s} {'case':11s} {'N':>7s} {'K':>5s} {'<nb>':>6s} {'wall us/p':>10s} "
            f"{'CPU us/p':>9s} {'dRSS MB':>8s} {'kB/p':>6s}")
     lines = ["Neighbour build (jitted NeighbourSearch.build, 3D periodic, R=2, s=0.15, h=1.2dx; "
              "median of repeats after warm-up)", hdr, "-" * len(hdr)]
     for r in results:
-        lines.append(f"{r['backend']:7s} {r['case']:11s} {r['n']:7d} {r['capacity']:5d} "
+        label = r["backend"] if r["backend"] == "jaxmd" else f"native/{r['native_path']}"
+        lines.append(f"{label:14s} {r['case']:11s} {r['n']:7d} {r['capacity']:5d} "
                      f"{r['mean_neighbours']:6.1f} {r['build_wall_us_per_particle']:10.2f} "
                      f"{r['build_cpu_us_per_particle']:9.2f} {r['peak_rss_delta_mb']:8.0f} "
                      f"{r['bytes_per_particle'] / 1e3:6.1f}")
     for s in skipped:
-        lines.append(f"{s['backend']:7s} {s['case']:11s} {s.get('n', 0):7d}  {s['reason']}")
+        lines.append(f"{s['backend']:14s} {s['case']:11s} {s.get('n', 0):7d}  {s['reason']}")
     lines.append("")
     if "error" in layout:
         lines.append("pair layout: failed\n" + layout["error"])

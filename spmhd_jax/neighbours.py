@@ -45,12 +45,17 @@ what is wrong (for example a periodic box too small for the search radius).
 
 Backends
 --------
-``native`` (default): a ``scipy.spatial.cKDTree`` on the host, called inside jit through
-``jax.pure_callback`` (``vmap_method='sequential'``).  Particles are grouped into
+``native`` (default): a host search called inside jit through ``jax.pure_callback``
+(``vmap_method='sequential'``).  Where h is nearly uniform (max h ≤ 2 min h) and the
+grid is not mostly empty, it is the numba cell list of ``cell_list`` (threaded over
+columns of cells; rows independent of the thread count): on the 3D Orszag-Tang slab at
+nx = 64, 2.1–2.6 µs per particle per rebuild on 2 cores against 10–13 µs for the tree
+below, the same pair sets.  Otherwise it is a ``scipy.spatial.cKDTree``.  Particles are grouped into
 levels of h (ratio 1.25 between levels); pairs inside a level come from
 ``query_pairs`` and pairs with lower levels from ``sparse_distance_matrix``, both with
 the level's largest radius, so a density contrast does not multiply the candidate
-count; every candidate is then filtered with (1) computed exactly as
+count (the cell list's cells follow the largest h); every candidate is then filtered
+with (1) computed exactly as
 ``Box.minimum_image`` does, and the symmetric rows are assembled with vectorised numpy
 (scipy's C++ COO→CSR counting sort, or a 16-bit radix argsort if that private helper
 is missing; no Python loop over particles).  With several cores the box is cut into
@@ -59,8 +64,8 @@ own thread with a halo of width (1+s) R max(h) (cKDTree and numpy release the GI
 slab fills the rows of its own particles (every partner of one is in the slab or its
 halo), so the rows hold the one-tree pair set exactly, but the order of the entries in a
 row (hence the last bits of the sums) depends on the number of cores.  Measured on the 2-core development
-machine (``python -m benchmarks.neighbours``): ~8–15 µs per particle per rebuild,
-versus ~50 µs wall / ~70 µs CPU and ~10× the memory for ``jaxmd``.  Open axes of a
+machine (``python -m benchmarks.neighbours``): ~8–15 µs per particle per rebuild for
+the tree, versus ~50 µs wall / ~70 µs CPU and ~10× the memory for ``jaxmd``.  Open axes of a
 mixed box are given a tree box larger than the particle extent plus twice the search
 radius, so nothing wraps.  The callback sees stop-gradient inputs (the list is
 integer data; gradients flow through the pair terms, not the search).
@@ -418,6 +423,17 @@ def _native_rows_parallel(x, h, box: Box, factor, K, n_threads):
     return idx, count
 
 
+def _host_rows(x, h, box: Box, factor, K):
+    """Padded rows (N, K) and counts of eq. (1) on the host (x, h float64): the cell list
+    (``cell_list``) where ``cell_list.applies``, else the threaded k-d tree.  ``K = 0``
+    gives the counts alone."""
+    from . import cell_list   # numba is imported by the native search only
+
+    if cell_list.applies(x, h, box, factor):
+        return cell_list.rows(x, h, box, factor, K, _search_threads())
+    return _native_rows_parallel(x, h, box, factor, K, _search_threads())
+
+
 def _host_native(x, h, *, box: Box, factor: float, K: int):
     """pure_callback body: (idx (N, K) int32, count (N,) int32)."""
     x = np.asarray(x, dtype=np.float64)
@@ -425,7 +441,7 @@ def _host_native(x, h, *, box: Box, factor: float, K: int):
     n = x.shape[0]
     if not (np.all(np.isfinite(x)) and np.all(np.isfinite(h)) and np.all(h > 0)):
         return np.full((n, K), n, np.int32), np.full((n,), K + 1, np.int32)
-    return _native_rows_parallel(x, h, box, factor, K, _search_threads())
+    return _host_rows(x, h, box, factor, K)
 
 
 # ----------------------------------------------------------------------------------
@@ -437,7 +453,7 @@ class NeighbourSearch:
     """Neighbour search for a box, kernel radius R and fractional skin s.
 
     Frozen and hashable (a static jit argument).  ``backend`` is ``'native'``
-    (cKDTree through ``pure_callback``, per-particle radii; the default) or
+    (host cell list or cKDTree through ``pure_callback``, per-particle radii; the default) or
     ``'jaxmd'`` (jax-md cell list with one global cutoff, filtered to the same
     pair set).  See the module docstring for the exact semantics.
     """
@@ -587,10 +603,10 @@ class NeighbourSearch:
     def _allocate_native(self, xn, hn, capacity, margin):
         """(idx, count, aux = None) of a first build on the host."""
         n = xn.shape[0]
-        pi, pj = _native_pairs(xn.astype(np.float64), hn.astype(np.float64), self.box, self.search_factor)
-        counts = np.bincount(np.concatenate([pi, pj]), minlength=n)
-        K = capacity if capacity is not None else _choose_capacity(counts, margin, n)
-        idx, count = _pad_rows(pi, pj, n, K)
+        x, h = xn.astype(np.float64), hn.astype(np.float64)
+        if capacity is None:
+            capacity = _choose_capacity(_host_rows(x, h, self.box, self.search_factor, 0)[1], margin, n)
+        idx, count = _host_rows(x, h, self.box, self.search_factor, capacity)
         return idx, count, None
 
     # -- jax-md ----------------------------------------------------------------------

@@ -456,6 +456,108 @@ def test_parallel_row_fill_gives_the_one_tree_rows(kind):
         assert np.all(idx[a] < n) and set(idx[a]) <= set(full[a])
 
 
+# ----------------------------------------------------------------------------------
+# the host cell list (cell_list.py)
+# ----------------------------------------------------------------------------------
+
+def _cell_list_rows(x, h, box, K=None, threads=2):
+    from spmhd_jax import cell_list
+
+    factor = R_KERNEL * (1 + SKIN)
+    assert cell_list.applies(x, h, box, factor)
+    if K is None:
+        K = int(cell_list.rows(x, h, box, factor, 0, threads)[1].max())
+    idx, count = cell_list.rows(x, h, box, factor, K, threads)
+    return idx, count, factor
+
+
+@pytest.mark.parametrize("ndim", [1, 2, 3])
+@pytest.mark.parametrize("kind", ["periodic", "open", "mixed"])
+@pytest.mark.parametrize("cells", ["many", "few"])
+def test_cell_list_rows_are_the_exact_pairs(ndim, kind, cells):
+    """The cell list's rows are exactly eq. (1) (brute force, minimum image) with the true
+    counts, for h varying by up to 2x, positions outside the periodic box (one period
+    off), and boxes with many cells per axis or fewer than the 2m+1 = 5 of a stencil
+    (each cell then visited once)."""
+    rng = np.random.default_rng(ndim * 10 + len(kind))
+    box = box_of(ndim, kind)
+    n = {1: 300, 2: 900, 3: 1500}[ndim]
+    x = rng.random((n, ndim))
+    x[::7] += np.where(np.asarray(box.periodic), 1.0, 0.0)   # a period off: the same image
+    # h from h0 to (1 + spread) h0; "many": 8 or more cells per axis, "few": 4 or 5
+    spread = 0.25 if (ndim, cells) == (3, "many") else 1.0
+    # "few": search radius 2.3 (2 h0) = 0.42 (periodic: 4 cells), 0.6 in the open box (4)
+    few = 0.6 if kind == "open" else 0.42
+    h0 = 0.8 * n ** (-1.0 / ndim) if cells == "many" else few / (2.0 * R_KERNEL * (1 + SKIN))
+    h = h0 * (1.0 + spread * rng.random(n))
+    h[0], h[1] = h0, (1.0 + spread) * h0
+    idx, count, factor = _cell_list_rows(x, h, box)
+    from spmhd_jax.cell_list import _grid
+    ncell = _grid(x, h, box, factor)[0][:ndim]
+    assert (ncell.min() >= 8) if cells == "many" else (ncell.max() <= 5), ncell
+    ref = brute_force(x, h, box, factor)
+    assert ref.sum(1).max() > 0
+    nl = NeighbourList(idx=jnp.asarray(idx), count=jnp.asarray(count), x_build=jnp.asarray(x),
+                       h_build=jnp.asarray(h), support_count=jnp.asarray(count),
+                       support_capacity=idx.shape[1], aux=None)
+    np.testing.assert_array_equal(as_matrix(nl), ref)
+    np.testing.assert_array_equal(count, ref.sum(1))
+
+
+def test_cell_list_matches_the_tree_truncates_and_does_not_depend_on_threads():
+    """On a jittered 3D lattice (uniform h: the radius of every pair is f max h) the cell
+    list and the threaded k-d tree give the same sets and counts; 1 and 2 threads give the
+    same rows bit for bit; with K below the largest count the counts stay true and each
+    truncated row holds K entries of the full row."""
+    from spmhd_jax import neighbours as nbm
+
+    box = Box((0.0,) * 3, (1.0,) * 3, (True,) * 3)
+    x, h = lattice_3d(24, jitter=0.05)
+    idx, count, factor = _cell_list_rows(x, h, box)
+    K = idx.shape[1]
+    t_idx, t_count = nbm._native_rows_parallel(x, h, box, factor, K, 2)
+    np.testing.assert_array_equal(count, t_count)
+    np.testing.assert_array_equal(np.sort(idx, 1), np.sort(t_idx, 1))
+    one, one_count, _ = _cell_list_rows(x, h, box, K, threads=1)
+    np.testing.assert_array_equal(one, idx)
+    np.testing.assert_array_equal(one_count, count)
+    K_small = int(np.median(count))
+    short, short_count, _ = _cell_list_rows(x, h, box, K_small)
+    np.testing.assert_array_equal(short_count, count)
+    over = np.flatnonzero(count > K_small)
+    assert over.size > 0
+    for a in over[:200]:
+        assert np.all(short[a] < len(x)) and set(short[a]) <= set(idx[a][idx[a] < len(x)])
+
+
+def test_native_search_uses_the_tree_where_the_cell_list_would_be_wasteful():
+    """``cell_list.applies`` is False when max h > 2 min h (the cells follow the largest
+    h) or an open box would need more than 8 cells per particle; the native search then
+    runs the k-d tree and still gives the exact pairs."""
+    from spmhd_jax import cell_list
+    from spmhd_jax import neighbours as nbm
+
+    factor = R_KERNEL * (1 + SKIN)
+    rng = np.random.default_rng(3)
+    box = box_of(3, "periodic")
+    x = rng.random((2000, 3))
+    h = np.full(2000, 0.05)
+    assert cell_list.applies(x, h, box, factor)
+    h[0] = 0.101
+    assert not cell_list.applies(x, h, box, factor)
+    # two small clumps far apart in an open box: most cells would be empty
+    open_box = box_of(3, "open")
+    y = 0.01 * rng.random((2000, 3))
+    y[1000:] += 100.0
+    hy = np.full(2000, 0.002)
+    assert not cell_list.applies(y, hy, open_box, factor)
+    search = NeighbourSearch(open_box, R_KERNEL, SKIN)
+    nl = search.allocate(y, hy)
+    np.testing.assert_array_equal(as_matrix(nl), brute_force(y, hy, open_box, factor))
+    idx, count = nbm._host_rows(x, h, box, factor, 0)
+    np.testing.assert_array_equal(count, brute_force(x, h, box, factor).sum(1))
+
+
 def test_parallel_slab_search_falls_back_for_thin_boxes_and_few_particles():
     """One slab (the plain search, bit for bit) when the box is thinner than four halo
     widths along its longest axis or the slabs would hold fewer than 5000 particles."""

@@ -352,6 +352,9 @@ def test_gradients_wrt_eta_match_finite_differences(sts, eta_function):
     w = 0.8 * K
     scene = _circular_wave(32, K, 0.2, w, nonideal=("ohmic", "ambipolar", "hall"), sts_substeps=sts,
                            eta_function=eta_function, params=dict(eta_ohm=0.02, eta_ambi=0.03, eta_hall=0.01))
-    pairs = magnetic_energy_grad_and_fd(scene, ("eta_ohm", "eta_ambi", "eta_hall"), lambda x0: 1e-6 * x0)
+    # step 1e-4 eta: truncation ~1e-8 relative; at 1e-6 eta the difference is at the
+    # rounding floor (E_mag changes by a few ulps: ~1e-5 relative noise, seen to flip
+    # with the order of the terms in a neighbour row)
+    pairs = magnetic_energy_grad_and_fd(scene, ("eta_ohm", "eta_ambi", "eta_hall"), lambda x0: 1e-4 * x0)
     for name, (g, fd) in pairs.items():
         assert abs(fd) > 0 and abs(g - fd) <= 1e-5 * abs(fd), (name, g, fd)
