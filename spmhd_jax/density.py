@@ -34,7 +34,7 @@ import jax.numpy as jnp
 
 from .box import Box
 from .kernels import Kernel
-from .operators import gather, neighbour_loop
+from .operators import blocked_neighbour_loop, gather
 
 
 class Density(eqx.Module):
@@ -50,30 +50,30 @@ def _sums(h, m, x, idx_t, box: Box, kernel: Kernel, ndim: int):
     rows slot-major, (K, N))."""
     w0, _, dwdh0 = kernel.w_dw(jnp.zeros_like(h), h, ndim)
 
-    def body(c, nb):
+    def body(c, nb, h_a):
         rho_sum, drho_dh = c
-        w, _, dwdh = kernel.w_dw(nb.r, h, ndim)
+        w, _, dwdh = kernel.w_dw(nb.r, h_a, ndim)
         mb = jnp.where(nb.valid, gather(m, nb.j), 0.0)
         return rho_sum + mb * w, drho_dh + mb * dwdh
 
-    return neighbour_loop(x, idx_t, box, body, (m * w0, m * dwdh0), slot_major=True)
+    return blocked_neighbour_loop(x, idx_t, box, body, (m * w0, m * dwdh0), h, slot_major=True)
 
 
 def _root_sums(h, m, x, idx_t, box: Box, kernel: Kernel, ndim: int):
     """Σ_b m_b W_ab, Σ_b m_b ∂W_ab/∂h_a and Σ_b m_b ∂²W_ab/∂h_a² at h_a, one pass
     (``idx_t`` slot-major, (K, N))."""
 
-    def derivatives(r):
+    def derivatives(r, h_a):
         """(W, ∂W/∂h, ∂²W/∂h²): the second derivative as the h-tangent of the first."""
-        (w, _, dwdh), (_, _, d2wdh2) = jax.jvp(lambda s: kernel.w_dw(r, s, ndim), (h,), (jnp.ones_like(h),))
+        (w, _, dwdh), (_, _, d2wdh2) = jax.jvp(lambda s: kernel.w_dw(r, s, ndim), (h_a,), (jnp.ones_like(h_a),))
         return w, dwdh, d2wdh2
 
-    def body(c, nb):
+    def body(c, nb, h_a):
         mb = jnp.where(nb.valid, gather(m, nb.j), 0.0)
-        return tuple(ci + mb * di for ci, di in zip(c, derivatives(nb.r)))
+        return tuple(ci + mb * di for ci, di in zip(c, derivatives(nb.r, h_a)))
 
-    return neighbour_loop(x, idx_t, box, body, tuple(m * di for di in derivatives(jnp.zeros_like(h))),
-                          slot_major=True)
+    return blocked_neighbour_loop(x, idx_t, box, body, tuple(m * di for di in derivatives(jnp.zeros_like(h), h)),
+                                  h, slot_major=True)
 
 
 def _residual(h, m, hfact, rho_sum, drho_dh, ndim):

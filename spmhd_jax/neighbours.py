@@ -98,7 +98,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .box import Box
-from .operators import gather, neighbour_loop
+from .operators import blocked_neighbour_loop, gather
 
 BACKENDS = ("native", "jaxmd")
 
@@ -761,17 +761,16 @@ def support_rows(x, h, nl: NeighbourList, box: Box, kernel_radius: float):
         return nl.idx, nl
     x, h = jax.lax.stop_gradient(x), jax.lax.stop_gradient(h)
     n = x.shape[0]
-    rows = jnp.arange(n)
 
-    def body(c, nb):
+    def body(c, nb, h_a):
         out, cnt = c
-        inside = nb.valid & (nb.r < kernel_radius * jnp.maximum(h, gather(h, nb.j)))
-        out = out.at[jnp.where(inside, cnt, Ks), rows].set(nb.j, mode="drop")
+        inside = nb.valid & (nb.r < kernel_radius * jnp.maximum(h_a, gather(h, nb.j)))
+        out = out.at[jnp.where(inside, cnt, Ks), jnp.arange(h_a.shape[0])].set(nb.j, mode="drop")
         return out, cnt + inside.astype(jnp.int32)
 
     # slot-major (K_s, N) while scattering: a slot's writes are then near each other
     init = (jnp.full((Ks, n), n, nl.idx.dtype), jnp.zeros(n, jnp.int32))
-    idx_t, count = neighbour_loop(x, nl.idx, box, body, init)
+    idx_t, count = blocked_neighbour_loop(x, nl.idx, box, body, init, h)
     return idx_t.T, eqx.tree_at(lambda l: l.support_count, nl, count)
 
 

@@ -81,32 +81,84 @@ def neighbour_loop(x, idx, box: Box, body, carry, *, slot_major=False):
     cond becomes a select and every slot is visited, as without the test.
     """
     idx_t = idx if slot_major else idx.T  # (K, N): each slot a contiguous vector
-    n_slots, n = idx_t.shape
-    self_idx = jnp.arange(n, dtype=idx.dtype)
+    n = idx_t.shape[1]
     x_t = x.T
+    return _slot_loop(x_t, x_t, idx_t, jnp.arange(n, dtype=idx.dtype), n, box, body, carry)
+
+
+def _pair(x_t_a, x_t, col, a_index, n, box: Box):
+    """The ``Neighbour`` of one slot: ``col`` the slot's entries of the rows of the
+    particles ``a_index`` (positions ``x_t_a``), padding replaced by the particle itself."""
     L = [float(v) for v in box.size]
+    valid = col < n
+    j = jnp.where(valid, col, a_index)
+    comps = []
+    for i in range(x_t.shape[0]):
+        d = x_t_a[i] - gather(x_t[i], j)
+        if box.periodic[i]:
+            d = d - L[i] * jnp.round(d / L[i])
+        comps.append(d)
+    r = safe_sqrt(sum(d * d for d in comps))
+    inv_r = 1.0 / jnp.where(r > 0, r, 1.0)
+    dx = jnp.stack(comps)
+    rhat = jnp.stack([d * inv_r for d in comps])
+    return Neighbour(j=j, valid=valid, dx=dx, r=r, rhat=rhat)
+
+
+def _slot_loop(x_t_a, x_t, idx_t, a_index, n, box: Box, body, carry):
+    """``carry = body(carry, nb)`` over the slots of the slot-major rows ``idx_t`` of the
+    particles ``a_index``, skipping the slots that are padding in every one of them."""
     used = jnp.any(idx_t < n, axis=1)     # (K,): the slots with at least one real pair
 
     def visit(k, c):
         col = jax.lax.dynamic_index_in_dim(idx_t, k, axis=0, keepdims=False)
-        valid = col < n
-        j = jnp.where(valid, col, self_idx)
-        comps = []
-        for i in range(x_t.shape[0]):
-            d = x_t[i] - gather(x_t[i], j)
-            if box.periodic[i]:
-                d = d - L[i] * jnp.round(d / L[i])
-            comps.append(d)
-        r = safe_sqrt(sum(d * d for d in comps))
-        inv_r = 1.0 / jnp.where(r > 0, r, 1.0)
-        dx = jnp.stack(comps)
-        rhat = jnp.stack([d * inv_r for d in comps])
-        return body(c, Neighbour(j=j, valid=valid, dx=dx, r=r, rhat=rhat))
+        return body(c, _pair(x_t_a, x_t, col, a_index, n, box))
 
     def slot(k, c):
         return jax.lax.cond(used[k], lambda c: visit(k, c), lambda c: c, c)
 
-    return jax.lax.fori_loop(0, n_slots, slot, carry)
+    return jax.lax.fori_loop(0, idx_t.shape[0], slot, carry)
+
+
+# particles per block of ``blocked_neighbour_loop``
+BLOCK = 6000
+
+
+def blocked_neighbour_loop(x, idx, box: Box, body, carry, a_side, *, slot_major=False, block=None):
+    """``neighbour_loop`` over blocks of ``block`` particles: the slots of one block are all
+    visited before the next block starts, so the block's accumulators and intermediates
+    stay in cache (``neighbour_loop`` streams every (N,) intermediate through memory once
+    per slot: its cost per pair grows with N, 85 -> 176 ns per particle-slot for the MHD
+    rates from 6,912 to 113,664 particles).
+
+    ``body(carry, nb, a)``: ``a`` is the pytree ``a_side`` of per-particle arrays (last
+    axis N) cut to the block, the a-side values; the neighbours' values are gathered from
+    the full arrays with ``nb.j`` (global indices), as in ``neighbour_loop``.  ``carry``
+    leaves have N as their last axis and are cut and reassembled the same way.  The last
+    block is shifted back to end at N (it overlaps the one before; its particles are
+    computed again, with the same inputs, and written last), so every block has the same
+    shape.  One block (``neighbour_loop`` with a-side arrays) when N ≤ ``block``
+    (default ``BLOCK``; a power of two is slower, measured: cache-set aliasing of the
+    block's arrays).  The sums are the same for any block size to rounding: a particle's
+    slots are visited in the same order with the same operations (XLA's code for another
+    array length may round a last bit differently).
+    """
+    idx_t = idx if slot_major else idx.T
+    n = idx_t.shape[1]
+    x_t = x.T
+    B = min(BLOCK if block is None else block, n)
+    n_blocks = -(-n // B)
+    cut = lambda tree, s: jax.tree.map(lambda v: jax.lax.dynamic_slice_in_dim(v, s, B, axis=-1), tree)
+
+    def one(k, out):
+        s = jnp.minimum(k * B, n - B)
+        a_index = s + jnp.arange(B, dtype=idx_t.dtype)
+        a = cut(a_side, s)
+        c = _slot_loop(cut(x_t, s), x_t, cut(idx_t, s), a_index, n, box,
+                       lambda c, nb: body(c, nb, a), cut(carry, s))
+        return jax.tree.map(lambda o, v: jax.lax.dynamic_update_slice_in_dim(o, v, s, axis=-1), out, c)
+
+    return jax.lax.fori_loop(0, n_blocks, one, carry)
 
 
 def dot(a, b):

@@ -13,7 +13,7 @@ import jax.numpy as jnp
 
 from .config import Config, Params
 from .density import Density
-from .operators import dot, gather, neighbour_loop, safe_sqrt
+from .operators import blocked_neighbour_loop, dot, gather, neighbour_loop, safe_sqrt
 from .physics import conductivity, hydro, mhd, nonideal, potentials, viscosity
 from .physics.eos import pressure_and_sound_speed
 
@@ -190,74 +190,77 @@ def compute_rates(v, u, alpha, alpha_B, psi, m, x, nl_idx, fluid: Fluid, config:
         J_t = current_density(m, x, nl_idx, fluid, config, mu0)
         E_t = nonideal.electric_field(J_t, B_t, eta, mu0, ni_terms)
 
-    def body(c, nb):
+    # a-side values come cut to the block (blocked_neighbour_loop), b-side ones are
+    # gathered from the full arrays: inside the body the names *_a are the block's
+    def body(c, nb, a):
         c = dict(c)
-        g = lambda a: gather(a, nb.j)
-        m_b, rho_b, om_b, P_b, vf_b = g(m), g(rho_a), g(om_a), g(P_a), g(vf_a)
+        g = lambda arr: gather(arr, nb.j)
+        h_a, rho_a, om_a, P_a, vf_a, v_a = a["h"], a["rho"], a["om"], a["P"], a["vf"], a["v"]
+        m_b, rho_b, om_b, P_b, vf_b = g(m), g(fluid.rho), g(fluid.omega), g(fluid.P), g(fluid.vfast)
         F_a = kernel.dw_dr(nb.r, h_a, d)
-        F_b = kernel.dw_dr(nb.r, g(h_a), d)
+        F_b = kernel.dw_dr(nb.r, g(fluid.h), d)
         ca = F_a / (om_a * rho_a * rho_a)   # F(h_a)/(Ω_a ρ_a²)
         cb = F_b / (om_b * rho_b * rho_b)
         if geometric:                       # momentum/energy: 1/(ρ_a ρ_b) (Wissing & Shen 2020)
             ca_f, cb_f = F_a / (om_a * rho_a * rho_b), F_b / (om_b * rho_a * rho_b)
         else:
             ca_f, cb_f = ca, cb
-        v_ab = v_t - g(v_t)
+        v_ab = v_a - g(v_t)
         vdotr = dot(v_ab[:d], nb.rhat)
 
         gas_a, gas_b = P_a, P_b
         if visc:
-            gas_a = P_a + viscosity.viscous_pressure(rho_a, alpha, vf_a, vdotr, params.beta_av)
+            gas_a = P_a + viscosity.viscous_pressure(rho_a, a["alpha"], vf_a, vdotr, params.beta_av)
             gas_b = P_b + viscosity.viscous_pressure(rho_b, g(alpha), vf_b, vdotr, params.beta_av)
         iso_a, iso_b = gas_a, gas_b
         if is_mhd:
-            B_b = g(B_t)
-            iso_a, iso_b = gas_a + Pm_a, gas_b + g(Pm_a)
+            B_a, B_b = a["B"], g(B_t)
+            iso_a, iso_b = gas_a + a["Pm"], gas_b + g(Pm_a)
         # isotropic stress (physics.hydro, physics.mhd): -[P̃_a F_a/(Ω_a ρ_a²) + P̃_b F_b/(Ω_b ρ_b²)] r̂
         dv = mhd.pad3(-(iso_a * ca_f + iso_b * cb_f) * nb.rhat)
         if is_mhd:
-            Bdr_a, Bdr_b = dot(B_t[:d], nb.rhat), dot(B_b[:d], nb.rhat)
+            Bdr_a, Bdr_b = dot(B_a[:d], nb.rhat), dot(B_b[:d], nb.rhat)
             if morris:   # anisotropic force by the difference estimate (Morris 1996)
                 F_bar = 0.5 * (F_a / om_a + F_b / om_b)
-                dv = dv + (B_b * Bdr_b - B_t * Bdr_a) * (F_bar / (mu0 * rho_a * rho_b))
+                dv = dv + (B_b * Bdr_b - B_a * Bdr_a) * (F_bar / (mu0 * rho_a * rho_b))
             else:        # tension of the conservative stress
-                dv = dv + (B_t * (Bdr_a * ca_f) + B_b * (Bdr_b * cb_f)) / mu0
+                dv = dv + (B_a * (Bdr_a * ca_f) + B_b * (Bdr_b * cb_f)) / mu0
             c["divB_sym"] = c["divB_sym"] + m_b * (Bdr_a * ca_f + Bdr_b * cb_f)
-            B_ab = B_t - B_b
+            B_ab = B_a - B_b
             c["divB"] = c["divB"] + m_b * dot(B_ab[:d], nb.rhat) * F_a
             if config.induction == "B/rho":
                 c["dw"] = c["dw"] + (m_b * Bdr_a * F_a) * v_ab
             elif config.induction == "B":
-                c["dw"] = c["dw"] + (m_b * F_a) * (v_ab * Bdr_a - B_t * vdotr)
+                c["dw"] = c["dw"] + (m_b * F_a) * (v_ab * Bdr_a - B_a * vdotr)
             elif config.induction == "vector_potential":
-                c["dw"] = c["dw"] + m_b * potentials.vector_potential_pair_term(A_t, v_ab, nb.rhat, F_a)
+                c["dw"] = c["dw"] + m_b * potentials.vector_potential_pair_term(a["A"], v_ab, nb.rhat, F_a)
             if config.resistivity == "price_monaghan2005":
                 c["curlB"] = c["curlB"] + (m_b * F_a) * mhd.cross(B_ab, mhd.pad3(nb.rhat))
             if resist:
                 if per_particle_alpha_B:
-                    v_B = 0.5 * (aBvf_a + g(aBvf_a))
+                    v_B = 0.5 * (a["aBvf"] + g(aBvf_a))
                 else:
                     v_B = params.alpha_B * mhd.shear_signal_speed(v_ab, nb.rhat)
                 res = mhd.resistive_coefficient(v_B, F_a, F_b, om_a, om_b, rho_a, rho_b)
                 c["dB_res"] = c["dB_res"] + (m_b * res) * B_ab
                 c["du"] = c["du"] + mhd.resistive_heating(m_b, res, B_ab, mu0)
             if clean:
-                c["gradpsi"] = c["gradpsi"] + (m_b * (psi_phys * ca + g(psi_phys) * cb)) * nb.rhat
+                c["gradpsi"] = c["gradpsi"] + (m_b * (a["psi"] * ca + g(psi_phys) * cb)) * nb.rhat
             if ni_terms:   # symmetric curl of E (standard 1/ρ², conjugate to the difference curl)
-                c["curlE"] = c["curlE"] + m_b * mhd.cross(mhd.pad3(nb.rhat), E_t * ca + g(E_t) * cb)
+                c["curlE"] = c["curlE"] + m_b * mhd.cross(mhd.pad3(nb.rhat), a["E"] * ca + g(E_t) * cb)
         c["dv"] = c["dv"] + m_b * dv
         if adiabatic:
             du = gas_a * ca_f * vdotr
             if cond:
                 du = du + conductivity.conductivity_pair_term(
-                    u, g(u), P_a, P_b, rho_a, rho_b, om_a, om_b, F_a, F_b, params.alpha_u)
+                    a["u"], g(u), P_a, P_b, rho_a, rho_b, om_a, om_b, F_a, F_b, params.alpha_u)
             c["du"] = c["du"] + m_b * du
         c["divv"] = c["divv"] + m_b * vdotr * F_a
         # Courant signal speed (Price et al. 2018 eq. 73 with α^AV = 1):
         # v_fast,a + β_AV |v_ab·r̂_ab| over approaching pairs inside the kernel support,
         # r < R max(h_a, h_b) (not the list's skin pairs, which would make Δt depend on the
         # skin; padding: r̂ = 0 gives v_fast,a)
-        approach = jnp.where(nb.r < support * jnp.maximum(h_a, g(h_a)), jnp.maximum(-vdotr, 0.0), 0.0)
+        approach = jnp.where(nb.r < support * jnp.maximum(h_a, g(fluid.h)), jnp.maximum(-vdotr, 0.0), 0.0)
         c["vsig"] = jnp.maximum(c["vsig"], vf_a + params.beta_av * approach)
         return c
 
@@ -273,7 +276,16 @@ def compute_rates(v, u, alpha, alpha_B, psi, m, x, nl_idx, fluid: Fluid, config:
             init["gradpsi"] = jnp.zeros((d, n), m.dtype)
         if ni_terms:
             init["curlE"] = jnp.zeros((3, n), m.dtype)
-    c = neighbour_loop(x, nl_idx, config.box, body, init)
+    a_side = dict(h=h_a, rho=rho_a, om=om_a, P=P_a, vf=vf_a, v=v_t, alpha=alpha, u=u)
+    if is_mhd:
+        a_side.update(B=B_t, Pm=Pm_a, psi=psi_phys)
+        if per_particle_alpha_B:
+            a_side["aBvf"] = aBvf_a
+        if ni_terms:
+            a_side["E"] = E_t
+        if config.induction == "vector_potential":
+            a_side["A"] = A_t
+    c = blocked_neighbour_loop(x, nl_idx, config.box, body, init, a_side)
 
     dvdt = c["dv"].T
     divv = hydro.velocity_divergence(c["divv"], rho_a, om_a)

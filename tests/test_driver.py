@@ -221,6 +221,43 @@ def test_rates_on_the_support_rows_equal_those_on_the_full_rows_bit_for_bit():
         np.testing.assert_array_equal(np.asarray(getattr(on_support, name)), np.asarray(getattr(on_full, name)), err_msg=name)
 
 
+def test_blocked_pair_loops_give_the_same_bits_and_gradients(monkeypatch):
+    """The force, density and support passes visit the particles in blocks
+    (operators.blocked_neighbour_loop; one block below operators.BLOCK particles).  With
+    blocks of 500 (three and a shifted last one overlapping its neighbour) three steps of
+    3D MHD with cleaning and resistivity give the one-block state to rounding (1e-12
+    relative to each field's scale), and so does the reverse-mode derivative of the
+    magnetic energy with respect to alpha_B.  (Forward mode is left out: the time step's
+    minimum over the lattice's tied particles makes a directional derivative depend on
+    which of them a last bit picks.)"""
+    from spmhd_jax import diagnostics, operators
+
+    scene = setups.make_scene("orszag-tang", ndim=3, nx=16, nz=6)
+    state0 = integrate.prepare(scene).state
+    config = scene.config
+    nl = integrate.allocate_neighbours(state0, config)
+    assert state0.n == 1536 and state0.n < operators.BLOCK
+
+    def e_mag(params):
+        c = integrate.run_steps(state0, params, config, nl, 3)
+        return diagnostics.magnetic_energy(c.state, c.fluid, params), c
+
+    def measured():
+        (e, c), g = jax.jit(jax.value_and_grad(e_mag, has_aux=True))(scene.params)
+        assert int(c.status.code) == 0
+        return [np.asarray(a) for a in (c.state.x, c.state.v, c.state.u, c.state.B, c.state.psi, c.state.h,
+                                        e, g.alpha_B)]
+
+    one = measured()
+    monkeypatch.setattr(operators, "BLOCK", 500)
+    blocked = measured()
+    # the same sums term by term; XLA's code for another array length may round a last
+    # bit differently (seen: 6.5e-16 relative in x)
+    for a, b, name in zip(one, blocked, ("x", "v", "u", "B", "psi", "h", "E_mag", "dE/dalpha_B")):
+        np.testing.assert_allclose(b, a, rtol=1e-12, atol=1e-12 * float(np.max(np.abs(a))), err_msg=name)
+    assert float(one[7]) != 0.0
+
+
 def test_support_overflow_is_reallocated_and_nothing_is_lost(monkeypatch):
     """A first list whose kernel-support capacity equals the largest current count
     overflows as the particles move; the step is not taken, the driver reallocates
