@@ -10,6 +10,10 @@ autodiff); ``valid`` marks the real pairs for the terms that do not vanish at r 
 (kernel sums, maxima).  Physics modules express pair terms on these vectors; they
 never re-implement gathering, masking or periodic wrapping.
 
+The hot passes (forces, density, support compaction) use ``blocked_neighbour_loop``, the
+same slot loop over blocks of particles whose a-side values the body receives cut to the
+block, so that a block's intermediates stay in cache.
+
 Why slots and not (N, K) arrays: XLA on CPU turns several gathers fused into one
 (N, K) expression into slow scalar code (measured ~50 ns per pair for 8 gathered
 fields), while the same gathers per slot are plain 1D gathers of contiguous vectors
