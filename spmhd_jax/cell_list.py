@@ -58,8 +58,9 @@ _GUARD = 1e-6
 
 
 def _grid(x, h, box: Box, factor):
-    """Cell counts per axis (3,), widths (3,) and, per particle, the flat cell index and
-    the coordinates binned (periodic axes wrapped, open ones from their minimum)."""
+    """Cell counts per axis (3,; 1 for the axes beyond ndim) and each particle's flat
+    cell index (N,), binned from its coordinates with periodic axes wrapped and open
+    ones counted from their minimum."""
     n, d = x.shape
     rq = factor * float(h.max()) * (1.0 + _GUARD)
     m = CELLS_PER_RADIUS
