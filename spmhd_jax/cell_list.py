@@ -21,6 +21,16 @@ from the smallest coordinate.  The candidate volume is ``(2m+1)^d (r_q/m)^d``, 3
 search sphere in 3D for ``m = 2`` (6.4× for ``m = 1``), and the candidates of a cell are
 contiguous in memory (positions copied in cell order), so a candidate costs a few ns.
 
+Periodic images.  The stencil of a cell along a periodic axis is one run of consecutive
+cells, or two where it wraps; every candidate of the wrapped run lies one period away, so
+its separation is ``(x_b − x_a) ∓ L`` and that of the other run ``x_b − x_a``: a shift
+per run instead of a minimum-image test per candidate (2.4× faster on the 3D
+Orszag-Tang slab).  With positions inside [lo, lo + L) and at least 2m + 2 = 6 cells the
+shift is the one the minimum image takes (``_separation``'s test |d| > L/2 with
+rint(d/L) = ±1) for every candidate that could lie within r_q ≤ L/3, and the same
+floating-point operations give the same bits.  An axis with fewer cells, or with a
+position outside the box, falls back to the minimum image of each candidate.
+
 Per-particle radii.  The cell width follows the largest h, so a particle with a smaller
 h tests more candidates than its own sphere holds, by ``(max h / h_a)^d``.  ``applies``
 therefore accepts a search only when ``max h ≤ 2 min h`` (at most 8× in 3D) and the grid
@@ -34,8 +44,9 @@ the number of threads.  Rows with more than K partners keep the first K (``count
 holds the true number, so the caller's overflow check sees it).
 
 Measured on the 2-core development machine, the 3D Orszag-Tang close-packed slab at
-nx = 64 (113,664 particles, 90 partners per row): 2.1–2.6 µs per particle per build
-against 10–13 µs for the threaded k-d tree search, the same pair sets.  The first call
+nx = 64 (113,664 particles, 86 partners per row): 1.1–1.3 µs per particle per build
+(2.6–3.1 with a minimum-image test per candidate) against 10–13 µs for the threaded k-d
+tree search, the same pair sets.  The first call
 in a fresh environment compiles the kernel (a few seconds); numba caches it on disk.
 """
 from __future__ import annotations
@@ -95,11 +106,15 @@ def applies(x, h, box: Box, factor) -> bool:
     return cells <= MAX_CELLS_PER_PARTICLE * x.shape[0] + 64
 
 
-def _axis_runs(n, m, periodic):
+def _axis_runs(n, m, periodic, L):
     """Per cell coordinate c along one axis, the cells to visit as up to two runs
     [first, last] of consecutive cells (a second run where a periodic stencil wraps);
-    (-1, -1) marks an unused run."""
+    (-1, -1) marks an unused run; and the shift of each run, (n, 2): the multiple of
+    the period that the minimum image subtracts from x_b - x_a for every partner in it
+    (``_separation``; valid for positions inside the box and at least 2m + 2 cells, see
+    the module docstring)."""
     runs = np.full((n, 2, 2), -1, np.int64)
+    shifts = np.zeros((n, 2))
     for c in range(n):
         lo, hi = c - m, c + m
         if n < 2 * m + 1:
@@ -109,27 +124,32 @@ def _axis_runs(n, m, periodic):
         elif lo < 0:
             runs[c, 0] = (0, hi)
             runs[c, 1] = (lo + n, n - 1)
+            shifts[c, 1] = L      # the wrapped cells lie a period above: x_b - x_a ≈ +L
         elif hi >= n:
             runs[c, 0] = (lo, n - 1)
             runs[c, 1] = (0, hi - n)
+            shifts[c, 1] = -L
         else:
             runs[c, 0] = (lo, hi)
-    return runs
+    return runs, shifts
 
 
 @numba.njit(inline="always")
-def _separation(xb, xa, periodic, L, half):
-    """x_b − x_a along one axis, minimum image as ``Box.minimum_image`` gives it (the
-    rint branch only where |d| > L/2, where it is not zero)."""
+def _separation(xb, xa, shift, each, L, half):
+    """x_b − x_a along one axis, minimum image as ``Box.minimum_image`` gives it: the
+    run's shift subtracted, or with ``each`` the image chosen candidate by candidate
+    (the rint branch only where |d| > L/2, where it is not zero)."""
     d = xb - xa
-    if periodic and (d > half or d < -half):
-        d -= L * np.rint(d / L)
-    return d
+    if each:
+        if d > half or d < -half:
+            d -= L * np.rint(d / L)
+        return d
+    return d - shift
 
 
 @numba.njit(parallel=True, cache=True)
-def _fill(xs, hs, order, cell_start, ncell, runs0, runs1, runs2, periodic, size, factor,
-          uniform, K, pad, idx, count):
+def _fill(xs, hs, order, cell_start, ncell, runs0, runs1, runs2, shifts0, shifts1, shifts2,
+          each, size, factor, uniform, K, pad, idx, count):
     """Rows ``idx[a]`` and counts of every particle, parallel over columns (c0, c1) of
     cells.  ``xs`` (N, 3), ``hs``: positions and h in cell order (``order[i]`` the
     particle at cell-order position i); ``cell_start`` the CSR offsets of the cells."""
@@ -148,22 +168,25 @@ def _fill(xs, hs, order, cell_start, ncell, runs0, runs1, runs2, periodic, size,
                 for r0 in range(2):
                     if runs0[c0, r0, 0] < 0:
                         continue
+                    s0 = shifts0[c0, r0]
                     for i0 in range(runs0[c0, r0, 0], runs0[c0, r0, 1] + 1):
                         for r1 in range(2):
                             if runs1[c1, r1, 0] < 0:
                                 continue
+                            s1 = shifts1[c1, r1]
                             for i1 in range(runs1[c1, r1, 0], runs1[c1, r1, 1] + 1):
                                 base = (i0 * n1 + i1) * n2
                                 for r2 in range(2):
                                     if runs2[c2, r2, 0] < 0:
                                         continue
+                                    s2 = shifts2[c2, r2]
                                     for ib in range(cell_start[base + runs2[c2, r2, 0]],
                                                     cell_start[base + runs2[c2, r2, 1] + 1]):
-                                        d = _separation(xs[ib, 0], xa0, periodic[0], size[0], half[0])
+                                        d = _separation(xs[ib, 0], xa0, s0, each[0], size[0], half[0])
                                         d2 = d * d
-                                        d = _separation(xs[ib, 1], xa1, periodic[1], size[1], half[1])
+                                        d = _separation(xs[ib, 1], xa1, s1, each[1], size[1], half[1])
                                         d2 += d * d
-                                        d = _separation(xs[ib, 2], xa2, periodic[2], size[2], half[2])
+                                        d = _separation(xs[ib, 2], xa2, s2, each[2], size[2], half[2])
                                         d2 += d * d
                                         rm = rm_uniform if uniform else factor * max(ha, hs[ib])
                                         # branch-free append: the slot is overwritten
@@ -192,11 +215,18 @@ def rows(x, h, box: Box, factor, K, n_threads):
     for k in range(d):
         periodic[k] = box.periodic[k]
         size[k] = box.size[k] if box.periodic[k] else 1.0
-    runs = [_axis_runs(int(ncell[k]), CELLS_PER_RADIUS if k < d else 0, bool(periodic[k]))
-            for k in range(3)]
+    runs, shifts = zip(*[_axis_runs(int(ncell[k]), CELLS_PER_RADIUS if k < d else 0,
+                                    bool(periodic[k]), float(size[k])) for k in range(3)])
+    # the minimum image candidate by candidate along a periodic axis with too few cells
+    # for the shifts of the runs, or with positions outside [lo, lo + L)
+    each = np.array([bool(periodic[k]) and (
+        ncell[k] < 2 * CELLS_PER_RADIUS + 2
+        or not np.all((x[:, k] >= box.lo[k]) & (x[:, k] < box.lo[k] + box.size[k])))
+        for k in range(3)])
     idx = np.empty((n, K), np.int32)
     count = np.empty(n, np.int32)
     numba.set_num_threads(max(1, min(n_threads, numba.config.NUMBA_NUM_THREADS)))
     _fill(xs, h[order], order.astype(np.int64), cell_start, ncell, runs[0], runs[1], runs[2],
-          periodic, size, float(factor), bool(h.max() == h.min()), int(K), n, idx, count)
+          shifts[0], shifts[1], shifts[2], each, size, float(factor), bool(h.max() == h.min()),
+          int(K), n, idx, count)
     return idx, count

@@ -474,16 +474,19 @@ def _cell_list_rows(x, h, box, K=None, threads=2):
 @pytest.mark.parametrize("ndim", [1, 2, 3])
 @pytest.mark.parametrize("kind", ["periodic", "open", "mixed"])
 @pytest.mark.parametrize("cells", ["many", "few"])
-def test_cell_list_rows_are_the_exact_pairs(ndim, kind, cells):
+@pytest.mark.parametrize("images", ["inside", "period_off"])
+def test_cell_list_rows_are_the_exact_pairs(ndim, kind, cells, images):
     """The cell list's rows are exactly eq. (1) (brute force, minimum image) with the true
-    counts, for h varying by up to 2x, positions outside the periodic box (one period
-    off), and boxes with many cells per axis or fewer than the 2m+1 = 5 of a stencil
-    (each cell then visited once)."""
+    counts, for h varying by up to 2x, positions inside the periodic box (the runs' shifts
+    give the images) or some outside it (one period off: the image of each candidate), and
+    boxes with many cells per axis or fewer than the 2m+1 = 5 of a stencil (each cell then
+    visited once)."""
     rng = np.random.default_rng(ndim * 10 + len(kind))
     box = box_of(ndim, kind)
     n = {1: 300, 2: 900, 3: 1500}[ndim]
     x = rng.random((n, ndim))
-    x[::7] += np.where(np.asarray(box.periodic), 1.0, 0.0)   # a period off: the same image
+    if images == "period_off":
+        x[::7] += np.where(np.asarray(box.periodic), 1.0, 0.0)
     # h from h0 to (1 + spread) h0; "many": 8 or more cells per axis, "few": 4 or 5
     spread = 0.25 if (ndim, cells) == (3, "many") else 1.0
     # "few": search radius 2.3 (2 h0) = 0.42 (periodic: 4 cells), 0.6 in the open box (4)
