@@ -149,22 +149,27 @@ def _separation(xb, xa, shift, each, L, half):
 
 @numba.njit(parallel=True, cache=True)
 def _fill(xs, hs, order, cell_start, ncell, runs0, runs1, runs2, shifts0, shifts1, shifts2,
-          each, size, factor, uniform, K, pad, idx, count):
-    """Rows ``idx[a]`` and counts of every particle, parallel over columns (c0, c1) of
-    cells.  ``xs`` (N, 3), ``hs``: positions and h in cell order (``order[i]`` the
-    particle at cell-order position i); ``cell_start`` the CSR offsets of the cells."""
+          each, size, factor, near_factor, uniform, K, pad, idx, count, near_count):
+    """Rows ``idx[a]``, counts and near counts of every particle, parallel over columns
+    (c0, c1) of cells.  ``xs`` (N, 3), ``hs``: positions and h in cell order (``order[i]``
+    the particle at cell-order position i); ``cell_start`` the CSR offsets of the cells.
+    A row holds its near partners (``rows``) first, then the others, each group in the
+    order visited."""
     n0, n1, n2 = ncell[0], ncell[1], ncell[2]
     half = 0.5 * size
-    rm_uniform = factor * hs.max() if hs.size > 0 else 0.0
+    hmax = hs.max() if hs.size > 0 else 0.0
+    rm_uniform, rn_uniform = factor * hmax, near_factor * hmax
     for col in numba.prange(n0 * n1):
         c0 = col // n1
         c1 = col - c0 * n1
         found = np.empty(K + 1, np.int64)   # cell-order positions of the partners
+        near = np.empty(K + 1, np.bool_)    # and whether each is near
         for c2 in range(n2):
             cell = col * n2 + c2
             for ia in range(cell_start[cell], cell_start[cell + 1]):
                 xa0, xa1, xa2, ha = xs[ia, 0], xs[ia, 1], xs[ia, 2], hs[ia]
                 na = 0
+                nn = 0
                 for r0 in range(2):
                     if runs0[c0, r0, 0] < 0:
                         continue
@@ -188,22 +193,38 @@ def _fill(xs, hs, order, cell_start, ncell, runs0, runs1, runs2, shifts0, shifts
                                         d2 += d * d
                                         d = _separation(xs[ib, 2], xa2, s2, each[2], size[2], half[2])
                                         d2 += d * d
-                                        rm = rm_uniform if uniform else factor * max(ha, hs[ib])
+                                        if uniform:
+                                            rm, rn = rm_uniform, rn_uniform
+                                        else:
+                                            hm = max(ha, hs[ib])
+                                            rm, rn = factor * hm, near_factor * hm
                                         # branch-free append: the slot is overwritten
                                         # unless the pair is kept
+                                        kept = (d2 < rm * rm) & (ib != ia)
+                                        close = kept & (d2 < rn * rn)
                                         found[min(na, K)] = ib
-                                        na += (d2 < rm * rm) & (ib != ia)
+                                        near[min(na, K)] = close
+                                        na += kept
+                                        nn += close
                 a = order[ia]
-                for j in range(min(na, K)):
-                    idx[a, j] = order[found[j]]
+                j = 0
+                for first in (True, False):
+                    for t in range(min(na, K)):
+                        if near[t] == first:
+                            idx[a, j] = order[found[t]]
+                            j += 1
                 for j in range(na, K):
                     idx[a, j] = pad
                 count[a] = na
+                near_count[a] = nn
 
 
-def rows(x, h, box: Box, factor, K, n_threads):
-    """Padded rows (N, K) int32 and true counts (N,) int32 of eq. (1), searched with the
-    cell list in ``n_threads`` threads (x float64 (N, ndim), h float64 (N,))."""
+def rows(x, h, box: Box, factor, K, n_threads, near_factor):
+    """Padded rows (N, K) int32, true counts (N,) int32 of eq. (1) and near counts (N,)
+    int32, searched with the cell list in ``n_threads`` threads (x float64 (N, ndim), h
+    float64 (N,)).  The near partners, |r_ab| < ``near_factor`` max(h_a, h_b), come first
+    in each row (``near_count`` of them, counted over all partners also where a row is
+    truncated)."""
     n, d = x.shape
     ncell, cell = _grid(x, h, box, factor)
     order = np.argsort(cell, kind="stable")
@@ -225,8 +246,9 @@ def rows(x, h, box: Box, factor, K, n_threads):
         for k in range(3)])
     idx = np.empty((n, K), np.int32)
     count = np.empty(n, np.int32)
+    near_count = np.empty(n, np.int32)
     numba.set_num_threads(max(1, min(n_threads, numba.config.NUMBA_NUM_THREADS)))
     _fill(xs, h[order], order.astype(np.int64), cell_start, ncell, runs[0], runs[1], runs[2],
-          shifts[0], shifts[1], shifts[2], each, size, float(factor), bool(h.max() == h.min()),
-          int(K), n, idx, count)
-    return idx, count
+          shifts[0], shifts[1], shifts[2], each, size, float(factor), float(near_factor),
+          bool(h.max() == h.min()), int(K), n, idx, count, near_count)
+    return idx, count, near_count

@@ -49,7 +49,7 @@ import numpy as np
 
 from .config import Config, Params
 from .density import solve_density
-from .neighbours import NeighbourList, NeighbourSearch
+from .neighbours import NeighbourList, NeighbourSearch, near_rows, near_usable
 from .physics import mhd, nonideal
 from .rates import Fluid, Rates, compute_rates, fluid_state, nonideal_diffusion_rates, potential_field
 from .scene import Scene
@@ -113,7 +113,8 @@ class SimulationError(RuntimeError):
 
 def neighbour_search(config: Config) -> NeighbourSearch:
     return NeighbourSearch(box=config.box, kernel_radius=config.kernel_fn.radius,
-                           skin=config.neighbour_skin, backend=config.neighbour_backend)
+                           skin=config.neighbour_skin, backend=config.neighbour_backend,
+                           near_margin=config.h_margin)
 
 
 def timestep(fluid: Fluid, rates: Rates, config: Config, eta=None):
@@ -153,10 +154,13 @@ def locate(x, h_guess, m, nl: NeighbourList, config: Config, params: Params, bat
 
     ``idx``: the rows of ``nl`` compacted to the kernel supports at the solved h
     (``NeighbourSearch.support_rows``: the same sums over about 0.6 of the slots in 3D),
-    on which every later pass runs.  ``batch_axis``: the name of an enclosing ``vmap``
-    axis (``ensemble.py``); the rebuild decision is then shared by the batch (any
-    member's need rebuilds every member's list), which keeps the ``lax.cond`` a cond
-    instead of a select that rebuilds every step."""
+    on which every later pass runs; just after a rebuild, if h grew by at most h_margin
+    in the solve, the ordered rows cut after their near entries instead
+    (``neighbours.near_rows``: no pass over the rows, the same sums bit for bit).
+    ``batch_axis``: the name of an enclosing ``vmap`` axis (``ensemble.py``); the rebuild
+    decision is then shared by the batch (any member's need rebuilds every member's list),
+    and so is the choice of the near rows, which keeps each ``lax.cond`` a cond instead of
+    a select that computes both branches every step."""
     search = neighbour_search(config)
     xs, hs = jax.lax.stop_gradient(x), jax.lax.stop_gradient(h_guess)
     # rebuild now if the list could not cover h growing by h_margin during the solve
@@ -168,7 +172,13 @@ def locate(x, h_guess, m, nl: NeighbourList, config: Config, params: Params, bat
                          config.ndim, config.h_tol, config.h_max_iter)
     h_solved = jax.lax.stop_gradient(dens.h)
     stale = search.needs_rebuild(xs, h_solved, nl)
-    idx, nl = search.support_rows(xs, h_solved, nl)
+    if nl.near_count is None or nl.support_capacity >= nl.capacity:
+        idx, nl = search.support_rows(xs, h_solved, nl)
+    else:
+        near = near_usable(h_solved, nl, search.near_margin, rebuild)
+        if batch_axis is not None:
+            near = jax.lax.psum((~near).astype(jnp.int32), batch_axis) == 0
+        idx, nl = jax.lax.cond(near, lambda: near_rows(nl), lambda: search.support_rows(xs, h_solved, nl))
     return nl, idx, dens, stale, rebuild
 
 

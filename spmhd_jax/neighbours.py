@@ -26,6 +26,19 @@ current ``h``, ``|r_ab| ≥ R max(h_a, h_b)``.  ``needs_rebuild`` is exactly ``n
 is ``lax.cond(needs_rebuild, build, identity)``; under ``vmap`` a batched predicate turns
 the cond into a select, so batch members should share one rebuild decision.
 
+Near partners first.  The native cell list also orders each row: the entries with
+
+    |r_ab| < R (1 + δ) max(h⁰_a, h⁰_b)                                   (3)
+
+(δ = ``near_margin``, the growth of h allowed for during the density solve) come first,
+``near_count`` of them, then the rest of (1).  Just after a build at the positions where
+the rates are evaluated, and if the solved h is nowhere above (1 + δ) h⁰, every pair
+inside the kernel supports is among those first ``near_count`` entries, so the rows cut
+there serve the force pass as the compacted rows of ``support_rows`` do, without its
+scatter (``near_rows``; the extra entries lie outside the supports and add exact zeros).
+The k-d tree path and jax-md do not order their rows: their ``near_count`` is K + 1
+(never usable).
+
 Capacity and failure.  ``allocate`` (outside jit) chooses the row capacity
 ``K = ceil(margin · max count)``.  ``build`` (inside jit) keeps ``K``; ``count`` holds
 the true number of neighbours found, so ``nl.overflow`` (``max(count) > K``) says that
@@ -117,6 +130,11 @@ _FILL_BLOCK = 1 << 15
 # jax-md bins particles on a float32 grid: widen its cutoff by this relative amount
 # (plus the same fraction of the box size) so no pair is lost to rounding.
 _JAXMD_GUARD = 1e-6
+# (3) is widened by this relative amount, so that a pair inside the supports is never
+# judged outside (3) by the rounding of another precision (float32 states)
+_NEAR_GUARD = 1e-6
+# extra room of K_s over the allocation's near counts (NeighbourSearch.allocate)
+_NEAR_ROOM = 1.15
 
 
 class NeighbourList(eqx.Module):
@@ -136,6 +154,8 @@ class NeighbourList(eqx.Module):
               means no compaction).
     aux:      backend state (None for ``native``; the jax-md list and its static
               geometry for ``jaxmd``).  Not part of the public interface.
+    near_count: (N,) int32 number of entries of (3) at the start of each row, at the
+              last build (module docstring); K + 1 where the rows are not ordered.
     """
 
     idx: jnp.ndarray
@@ -145,6 +165,7 @@ class NeighbourList(eqx.Module):
     support_count: jnp.ndarray
     support_capacity: int = eqx.field(static=True)
     aux: Any = None
+    near_count: Any = None
 
     @property
     def capacity(self) -> int:
@@ -423,25 +444,27 @@ def _native_rows_parallel(x, h, box: Box, factor, K, n_threads):
     return idx, count
 
 
-def _host_rows(x, h, box: Box, factor, K):
-    """Padded rows (N, K) and counts of eq. (1) on the host (x, h float64): the cell list
-    (``cell_list``) where ``cell_list.applies``, else the threaded k-d tree.  ``K = 0``
-    gives the counts alone."""
+def _host_rows(x, h, box: Box, factor, K, near_factor):
+    """Padded rows (N, K), counts of eq. (1) and near counts of eq. (3) (``near_factor``
+    = R (1 + δ)) on the host (x, h float64): the cell list (``cell_list``, near entries
+    first) where ``cell_list.applies``, else the threaded k-d tree (rows not ordered: near
+    counts K + 1).  ``K = 0`` gives the counts alone."""
     from . import cell_list   # numba is imported by the native search only
 
     if cell_list.applies(x, h, box, factor):
-        return cell_list.rows(x, h, box, factor, K, _search_threads())
-    return _native_rows_parallel(x, h, box, factor, K, _search_threads())
+        return cell_list.rows(x, h, box, factor, K, _search_threads(), near_factor)
+    idx, count = _native_rows_parallel(x, h, box, factor, K, _search_threads())
+    return idx, count, np.full(x.shape[0], K + 1, np.int32)
 
 
-def _host_native(x, h, *, box: Box, factor: float, K: int):
-    """pure_callback body: (idx (N, K) int32, count (N,) int32)."""
+def _host_native(x, h, *, box: Box, factor: float, K: int, near_factor: float):
+    """pure_callback body: (idx (N, K) int32, count (N,) int32, near_count (N,) int32)."""
     x = np.asarray(x, dtype=np.float64)
     h = np.asarray(h, dtype=np.float64)
     n = x.shape[0]
     if not (np.all(np.isfinite(x)) and np.all(np.isfinite(h)) and np.all(h > 0)):
-        return np.full((n, K), n, np.int32), np.full((n,), K + 1, np.int32)
-    return _host_rows(x, h, box, factor, K)
+        return np.full((n, K), n, np.int32), np.full((n,), K + 1, np.int32), np.full((n,), K + 1, np.int32)
+    return _host_rows(x, h, box, factor, K, near_factor)
 
 
 # ----------------------------------------------------------------------------------
@@ -455,13 +478,15 @@ class NeighbourSearch:
     Frozen and hashable (a static jit argument).  ``backend`` is ``'native'``
     (host cell list or cKDTree through ``pure_callback``, per-particle radii; the default) or
     ``'jaxmd'`` (jax-md cell list with one global cutoff, filtered to the same
-    pair set).  See the module docstring for the exact semantics.
+    pair set).  ``near_margin``: δ of eq. (3), at most the skin.  See the module
+    docstring for the exact semantics.
     """
 
     box: Box
     kernel_radius: float
     skin: float = 0.15
     backend: str = "native"
+    near_margin: float = 0.0
 
     def __post_init__(self):
         if not isinstance(self.box, Box):
@@ -477,14 +502,24 @@ class NeighbourSearch:
         s = float(self.skin)
         if not (np.isfinite(s) and s >= 0):
             raise ValueError(f"NeighbourSearch: skin={self.skin!r}; need a finite value >= 0")
+        dn = float(self.near_margin)
+        if not (np.isfinite(dn) and 0 <= dn <= s):
+            raise ValueError(f"NeighbourSearch: near_margin={self.near_margin!r}; need a finite value "
+                             f"in [0, skin={s}]")
         object.__setattr__(self, "kernel_radius", R)
         object.__setattr__(self, "skin", s)
+        object.__setattr__(self, "near_margin", dn)
 
     # -- helpers ---------------------------------------------------------------------
     @property
     def search_factor(self) -> float:
         """(1 + s) R: the build radius in units of max(h_a, h_b)."""
         return (1.0 + self.skin) * self.kernel_radius
+
+    @property
+    def near_factor(self) -> float:
+        """R (1 + δ) of eq. (3), widened by a relative 1e-6 (``_NEAR_GUARD``)."""
+        return (1.0 + self.near_margin) * self.kernel_radius * (1.0 + _NEAR_GUARD)
 
     def _check_inputs(self, x, h):
         x = np.asarray(x)
@@ -529,7 +564,8 @@ class NeighbourSearch:
     def allocate(self, x, h, capacity=None, margin=1.3, support_capacity=None) -> NeighbourList:
         """Outside jit: build the list, choosing K = ceil(margin · max count) and
         K_s = min(ceil(margin · max support count), K), the support count of a row being its
-        entries within R max(h_a, h_b) (``support_rows``), or the given
+        entries within R max(h_a, h_b) (``support_rows``; for rows ordered by eq. (3),
+        K_s = min(ceil(1.15 margin · max near count), K)), or the given
         ``capacity`` / ``support_capacity``.  Raises ValueError for invalid input,
         including a periodic box with L/2 ≤ (1+s) R max(h)."""
         if isinstance(x, jax.core.Tracer) or isinstance(h, jax.core.Tracer):
@@ -548,16 +584,23 @@ class NeighbourSearch:
         x = jnp.asarray(x)
         h = jnp.asarray(h)
         if self.backend == "native":
-            idx, count, aux = self._allocate_native(xn, hn, capacity, margin)
+            idx, count, near, aux = self._allocate_native(xn, hn, capacity, margin)
         else:
             idx, count, aux = self._allocate_jaxmd(x, h, xn, hn, capacity, margin)
+            near = None
         counts = _support_counts(xn.astype(np.float64), hn.astype(np.float64), np.asarray(idx),
                                  self.box, self.kernel_radius)
         K = int(idx.shape[1])
+        # K_s also holds the near entries of ordered rows (near_rows), with more room:
+        # their largest count jumps once a lattice is perturbed (3D Orszag-Tang slab: from
+        # 56 to 72-74 in the first step; the support counts follow K_s's margin alone)
+        ordered = near is not None and np.all(near <= count)
         Ks = min(int(support_capacity), K) if support_capacity is not None else min(
-            _choose_capacity(counts, margin, xn.shape[0]), K)
+            _choose_capacity(near, _NEAR_ROOM * margin, xn.shape[0]) if ordered
+            else _choose_capacity(counts, margin, xn.shape[0]), K)
         return NeighbourList(idx=jnp.asarray(idx), count=jnp.asarray(count), x_build=x, h_build=h,
-                             support_count=jnp.asarray(counts), support_capacity=Ks, aux=aux)
+                             support_count=jnp.asarray(counts), support_capacity=Ks, aux=aux,
+                             near_count=None if near is None else jnp.asarray(near))
 
     def build(self, x, h, nl: NeighbourList) -> NeighbourList:
         """jit-compatible rebuild keeping nl's capacity K; ``count`` records the true
@@ -565,15 +608,16 @@ class NeighbourSearch:
         x = jax.lax.stop_gradient(jnp.asarray(x))
         h = jax.lax.stop_gradient(jnp.asarray(h))
         if self.backend == "native":
-            idx, count = self._native_rows(x, h, nl.capacity)
+            idx, count, near = self._native_rows(x, h, nl.capacity)
             aux = nl.aux
             fail = self._failure(x, h)
         else:
             idx, count, aux, fail_jm = self._jaxmd_rows(x, h, nl.capacity, nl.aux)
             fail = self._failure(x, h) | fail_jm
+            near = None
         count = jnp.where(fail, jnp.maximum(count, nl.capacity + 1), count)
         return NeighbourList(idx=idx, count=count, x_build=x, h_build=h, support_count=nl.support_count,
-                             support_capacity=nl.support_capacity, aux=aux)
+                             support_capacity=nl.support_capacity, aux=aux, near_count=near)
 
     def needs_rebuild(self, x, h, nl: NeighbourList) -> jnp.ndarray:
         """jit-compatible scalar bool: not [ R(1+s) h⁰_a − R h_a ≥ 2 d_max for all a ]
@@ -596,18 +640,21 @@ class NeighbourSearch:
     # -- native ----------------------------------------------------------------------
     def _native_rows(self, x, h, K):
         n = x.shape[0]
-        fn = functools.partial(_host_native, box=self.box, factor=self.search_factor, K=K)
-        shapes = (jax.ShapeDtypeStruct((n, K), jnp.int32), jax.ShapeDtypeStruct((n,), jnp.int32))
+        fn = functools.partial(_host_native, box=self.box, factor=self.search_factor, K=K,
+                               near_factor=self.near_factor)
+        shapes = (jax.ShapeDtypeStruct((n, K), jnp.int32), jax.ShapeDtypeStruct((n,), jnp.int32),
+                  jax.ShapeDtypeStruct((n,), jnp.int32))
         return jax.pure_callback(fn, shapes, x, h, vmap_method="sequential")
 
     def _allocate_native(self, xn, hn, capacity, margin):
-        """(idx, count, aux = None) of a first build on the host."""
+        """(idx, count, near_count, aux = None) of a first build on the host."""
         n = xn.shape[0]
         x, h = xn.astype(np.float64), hn.astype(np.float64)
         if capacity is None:
-            capacity = _choose_capacity(_host_rows(x, h, self.box, self.search_factor, 0)[1], margin, n)
-        idx, count = _host_rows(x, h, self.box, self.search_factor, capacity)
-        return idx, count, None
+            counts = _host_rows(x, h, self.box, self.search_factor, 0, self.near_factor)[1]
+            capacity = _choose_capacity(counts, margin, n)
+        idx, count, near = _host_rows(x, h, self.box, self.search_factor, capacity, self.near_factor)
+        return idx, count, near, None
 
     # -- jax-md ----------------------------------------------------------------------
     def _jaxmd_geometry(self, xn, cutoff_jm):
@@ -772,6 +819,27 @@ def support_rows(x, h, nl: NeighbourList, box: Box, kernel_radius: float):
     init = (jnp.full((Ks, n), n, nl.idx.dtype), jnp.zeros(n, jnp.int32))
     idx_t, count = blocked_neighbour_loop(x, nl.idx, box, body, init, h)
     return idx_t.T, eqx.tree_at(lambda l: l.support_count, nl, count)
+
+
+def near_rows(nl: NeighbourList):
+    """The ordered rows of ``nl`` cut after their ``near_count`` entries of eq. (3): (idx
+    (N, K_s) padded with N, ``nl`` with ``support_count`` = ``near_count``).  They hold
+    every pair inside the kernel supports where ``near_usable`` is True (module
+    docstring), so the force pass over them gives the sums over ``support_rows`` bit for
+    bit (their other entries add exact zeros), without a pass over the K slots."""
+    Ks = nl.support_capacity
+    n = nl.idx.shape[0]
+    first = jnp.arange(Ks, dtype=nl.near_count.dtype)[None, :] < nl.near_count[:, None]
+    idx = jnp.where(first, nl.idx[:, :Ks], n)
+    return idx, eqx.tree_at(lambda l: l.support_count, nl, nl.near_count)
+
+
+def near_usable(h, nl: NeighbourList, near_margin: float, rebuilt):
+    """Traced bool: ``near_rows`` hold the support pairs at h: the list was just
+    ``rebuilt`` at the positions of the pass, its rows are ordered and fit K_s, and h is
+    nowhere above (1 + δ) h⁰ (``h_build``)."""
+    return (rebuilt & (jnp.max(nl.near_count) <= nl.support_capacity)
+            & jnp.all(h <= (1.0 + near_margin) * nl.h_build))
 
 
 def _choose_capacity(counts, margin, n):

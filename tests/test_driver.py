@@ -221,6 +221,73 @@ def test_rates_on_the_support_rows_equal_those_on_the_full_rows_bit_for_bit():
         np.testing.assert_array_equal(np.asarray(getattr(on_support, name)), np.asarray(getattr(on_full, name)), err_msg=name)
 
 
+def test_near_rows_after_a_rebuild_give_the_support_rows_sums_bit_for_bit(monkeypatch):
+    """Just after a rebuild the cell list's rows hold their near partners, eq. (3) of
+    neighbours, first; cut there (neighbours.near_rows) they replace the compacted rows
+    when h grew by at most h_margin.  The rates of 3D MHD with cleaning and resistivity
+    on them are the bits of the rates on support_rows; near_usable is False once h
+    exceeds (1 + h_margin) h_build anywhere, or without a rebuild; and five steps of the
+    integrator (rebuilding at most steps) give the state of a run with compaction forced at
+    every step, to rounding: the two programs differ (in the predicate), and XLA's code
+    for them may round a last bit differently (seen with the test suite's -O0 code
+    generation: 4e-16 relative; bit for bit at the default -O3)."""
+    from spmhd_jax import neighbours
+    from spmhd_jax.density import solve_density
+    from spmhd_jax.rates import compute_rates, fluid_state
+
+    scene = setups.make_scene("orszag-tang", ndim=3, nx=16, nz=6)
+    carry = integrate.prepare(scene)
+    config, params, s = scene.config, scene.params, carry.state
+    search = integrate.neighbour_search(config)
+    nl = jax.jit(search.build)(s.x, s.h, carry.nl)
+    assert search.near_margin == config.h_margin > 0
+    dens = solve_density(s.h, s.m, params.hfact, s.x, nl.idx, config.box, config.kernel_fn, config.ndim,
+                         config.h_tol, config.h_max_iter)
+    h = dens.h
+    assert bool(neighbours.near_usable(h, nl, search.near_margin, True))
+    assert not bool(neighbours.near_usable(h, nl, search.near_margin, False))
+    assert not bool(neighbours.near_usable(h.at[7].set(1.03 * nl.h_build[7]), nl, search.near_margin, True))
+    near_idx, nl_near = neighbours.near_rows(nl)
+    sup_idx, nl_sup = search.support_rows(s.x, h, nl)
+    assert near_idx.shape == sup_idx.shape
+    def pairs(idx):
+        m = np.zeros((s.n, s.n + 1), bool)
+        m[np.repeat(np.arange(s.n), idx.shape[1]), np.asarray(idx).ravel()] = True
+        return m[:, :s.n]
+
+    assert np.all(pairs(near_idx) >= pairs(sup_idx))     # every support pair is near
+    np.testing.assert_array_equal(np.asarray(nl_near.support_count), np.sum(pairs(near_idx), axis=1))
+    fluid = fluid_state(s.u, s.B / dens.rho[:, None], dens, config, params)
+    args = (s.v, s.u, s.alpha, s.alpha_B, s.psi, s.m, s.x)
+    on_near = compute_rates(*args, near_idx, fluid, config, params)
+    on_support = compute_rates(*args, sup_idx, fluid, config, params)
+    for name in ("dvdt", "dudt", "dwdt", "dpsidt", "divv", "divB", "divB_sym", "vsig"):
+        np.testing.assert_array_equal(np.asarray(getattr(on_near, name)), np.asarray(getattr(on_support, name)),
+                                      err_msg=name)
+
+    def five_steps():
+        # a fresh function: no trace cached before the monkeypatch is reused
+        c = jax.jit(lambda st, nl0: integrate.run_steps(st, params, config, nl0, 5))(s, carry.nl)
+        assert int(c.status.code) == 0 and int(c.n_builds) >= 3
+        return [np.asarray(a) for a in (c.state.x, c.state.v, c.state.u, c.state.B, c.state.psi, c.state.h)]
+
+    used = []
+
+    def spy(*args):   # records the steps that use the near rows
+        ok = neighbours.near_usable(*args)
+        jax.debug.callback(lambda v: used.append(bool(v)), ok)
+        return ok
+
+    monkeypatch.setattr(integrate, "near_usable", spy)
+    with_near = five_steps()
+    assert sum(used) >= 3, used
+    # a traced False: the same program, the compaction branch taken at every step
+    monkeypatch.setattr(integrate, "near_usable", lambda h, *a: jnp.any(h < 0))
+    compacted = five_steps()
+    for a, b, name in zip(with_near, compacted, ("x", "v", "u", "B", "psi", "h")):
+        np.testing.assert_allclose(b, a, rtol=1e-12, atol=1e-12 * float(np.max(np.abs(a))), err_msg=name)
+
+
 def test_blocked_pair_loops_give_the_same_bits_and_gradients(monkeypatch):
     """The force, density and support passes visit the particles in blocks
     (operators.blocked_neighbour_loop; one block below operators.BLOCK particles).  With

@@ -460,15 +460,19 @@ def test_parallel_row_fill_gives_the_one_tree_rows(kind):
 # the host cell list (cell_list.py)
 # ----------------------------------------------------------------------------------
 
+# eq. (3)'s radius in units of max(h_a, h_b) for the cell-list tests
+NEAR = R_KERNEL * 1.05
+
+
 def _cell_list_rows(x, h, box, K=None, threads=2):
     from spmhd_jax import cell_list
 
     factor = R_KERNEL * (1 + SKIN)
     assert cell_list.applies(x, h, box, factor)
     if K is None:
-        K = int(cell_list.rows(x, h, box, factor, 0, threads)[1].max())
-    idx, count = cell_list.rows(x, h, box, factor, K, threads)
-    return idx, count, factor
+        K = int(cell_list.rows(x, h, box, factor, 0, threads, NEAR)[1].max())
+    idx, count, near = cell_list.rows(x, h, box, factor, K, threads, NEAR)
+    return idx, count, near, factor
 
 
 @pytest.mark.parametrize("ndim", [1, 2, 3])
@@ -494,7 +498,7 @@ def test_cell_list_rows_are_the_exact_pairs(ndim, kind, cells, images):
     h0 = 0.8 * n ** (-1.0 / ndim) if cells == "many" else few / (2.0 * R_KERNEL * (1 + SKIN))
     h = h0 * (1.0 + spread * rng.random(n))
     h[0], h[1] = h0, (1.0 + spread) * h0
-    idx, count, factor = _cell_list_rows(x, h, box)
+    idx, count, near, factor = _cell_list_rows(x, h, box)
     from spmhd_jax.cell_list import _grid
     ncell = _grid(x, h, box, factor)[0][:ndim]
     assert (ncell.min() >= 8) if cells == "many" else (ncell.max() <= 5), ncell
@@ -505,6 +509,15 @@ def test_cell_list_rows_are_the_exact_pairs(ndim, kind, cells, images):
                        support_capacity=idx.shape[1], aux=None)
     np.testing.assert_array_equal(as_matrix(nl), ref)
     np.testing.assert_array_equal(count, ref.sum(1))
+    # eq. (3): the near partners first, then the others
+    ref_near = brute_force(x, h, box, NEAR)
+    np.testing.assert_array_equal(near, ref_near.sum(1))
+    assert 0 < near.sum() < count.sum()
+    first = np.arange(idx.shape[1])[None, :] < near[:, None]
+    np.testing.assert_array_equal(as_matrix(NeighbourList(
+        idx=jnp.asarray(np.where(first, idx, n)), count=jnp.asarray(near), x_build=jnp.asarray(x),
+        h_build=jnp.asarray(h), support_count=jnp.asarray(near), support_capacity=idx.shape[1], aux=None)),
+        ref_near)
 
 
 def test_cell_list_matches_the_tree_truncates_and_does_not_depend_on_threads():
@@ -516,17 +529,19 @@ def test_cell_list_matches_the_tree_truncates_and_does_not_depend_on_threads():
 
     box = Box((0.0,) * 3, (1.0,) * 3, (True,) * 3)
     x, h = lattice_3d(24, jitter=0.05)
-    idx, count, factor = _cell_list_rows(x, h, box)
+    idx, count, near, factor = _cell_list_rows(x, h, box)
     K = idx.shape[1]
     t_idx, t_count = nbm._native_rows_parallel(x, h, box, factor, K, 2)
     np.testing.assert_array_equal(count, t_count)
     np.testing.assert_array_equal(np.sort(idx, 1), np.sort(t_idx, 1))
-    one, one_count, _ = _cell_list_rows(x, h, box, K, threads=1)
+    one, one_count, one_near, _ = _cell_list_rows(x, h, box, K, threads=1)
     np.testing.assert_array_equal(one, idx)
     np.testing.assert_array_equal(one_count, count)
+    np.testing.assert_array_equal(one_near, near)
     K_small = int(np.median(count))
-    short, short_count, _ = _cell_list_rows(x, h, box, K_small)
+    short, short_count, short_near, _ = _cell_list_rows(x, h, box, K_small)
     np.testing.assert_array_equal(short_count, count)
+    np.testing.assert_array_equal(short_near, near)
     over = np.flatnonzero(count > K_small)
     assert over.size > 0
     for a in over[:200]:
@@ -557,7 +572,7 @@ def test_native_search_uses_the_tree_where_the_cell_list_would_be_wasteful():
     search = NeighbourSearch(open_box, R_KERNEL, SKIN)
     nl = search.allocate(y, hy)
     np.testing.assert_array_equal(as_matrix(nl), brute_force(y, hy, open_box, factor))
-    idx, count = nbm._host_rows(x, h, box, factor, 0)
+    idx, count, _ = nbm._host_rows(x, h, box, factor, 0, NEAR)
     np.testing.assert_array_equal(count, brute_force(x, h, box, factor).sum(1))
 
 
