@@ -23,10 +23,22 @@ h; the same pass sums ∂²W_ab/∂h_a² at the root h*, and
     Σ_b m_b ∂W_ab(h)/∂h ≈ Σ_b m_b ∂W_ab(h*)/∂h + (h - h*) Σ_b m_b ∂²W_ab(h*)/∂h²
 
 is exact to O((h - h*)²), i.e. to the square of the last Newton step (h_tol² or
-below), and carries the ∂²ρ_sum/∂h² dh/dθ term.  A converged solve thus costs the
-iteration's passes plus one (not two) over the neighbour rows.
+below), and carries the ∂²ρ_sum/∂h² dh/dθ term.
+
+The sums at h* are not summed again.  Each pass of the iteration sums ∂²W/∂h² too, and
+the last one, at h* - δ (δ the last Newton step, |δ| < h_tol h*), gives them at h* by
+Taylor's formula,
+
+    ρ_sum(h*) ≈ ρ_sum + δ ∂ρ_sum/∂h + ½ δ² ∂²ρ_sum/∂h²,   ∂ρ_sum/∂h(h*) ≈ ∂ρ_sum/∂h + δ ∂²ρ_sum/∂h²,
+
+to O(δ³) and O(δ²) (relative h_tol³ and h_tol² or below).  Their derivatives come from
+a pass at h* that is traced only when the solve is differentiated (``_sums_at_root``, a
+``custom_jvp`` whose primal is the extrapolation and whose tangent is the pass's), so a
+forward solve costs the iteration's passes alone and a differentiated one one more.
 """
 from __future__ import annotations
+
+import functools
 
 import equinox as eqx
 import jax
@@ -46,22 +58,8 @@ class Density(eqx.Module):
 
 
 def _sums(h, m, x, idx_t, box: Box, kernel: Kernel, ndim: int):
-    """Σ_b m_b W_ab(h_a) and Σ_b m_b ∂W_ab(h_a)/∂h_a, self term included (``idx_t``: the
-    rows slot-major, (K, N))."""
-    w0, _, dwdh0 = kernel.w_dw(jnp.zeros_like(h), h, ndim)
-
-    def body(c, nb, h_a):
-        rho_sum, drho_dh = c
-        w, _, dwdh = kernel.w_dw(nb.r, h_a, ndim)
-        mb = jnp.where(nb.valid, gather(m, nb.j), 0.0)
-        return rho_sum + mb * w, drho_dh + mb * dwdh
-
-    return blocked_neighbour_loop(x, idx_t, box, body, (m * w0, m * dwdh0), h, slot_major=True)
-
-
-def _root_sums(h, m, x, idx_t, box: Box, kernel: Kernel, ndim: int):
-    """Σ_b m_b W_ab, Σ_b m_b ∂W_ab/∂h_a and Σ_b m_b ∂²W_ab/∂h_a² at h_a, one pass
-    (``idx_t`` slot-major, (K, N))."""
+    """Σ_b m_b W_ab, Σ_b m_b ∂W_ab/∂h_a and Σ_b m_b ∂²W_ab/∂h_a² at h_a, self term
+    included, one pass (``idx_t``: the rows slot-major, (K, N))."""
 
     def derivatives(r, h_a):
         """(W, ∂W/∂h, ∂²W/∂h²): the second derivative as the h-tangent of the first."""
@@ -74,6 +72,21 @@ def _root_sums(h, m, x, idx_t, box: Box, kernel: Kernel, ndim: int):
 
     return blocked_neighbour_loop(x, idx_t, box, body, tuple(m * di for di in derivatives(jnp.zeros_like(h), h)),
                                   h, slot_major=True)
+
+
+@functools.partial(jax.custom_jvp, nondiff_argnums=(4, 5, 6))
+def _sums_at_root(h, m, x, idx_t, box: Box, kernel: Kernel, ndim: int, extrapolated):
+    """``_sums`` at h = h* with the values ``extrapolated`` from the iteration's last pass
+    (module docstring) and the derivatives of a pass at h* (traced only when the solve is
+    differentiated)."""
+    return extrapolated
+
+
+@_sums_at_root.defjvp
+def _sums_at_root_jvp(box, kernel, ndim, primals, tangents):
+    h, m, x, idx_t, _ = primals
+    dh, dm, dx, _, _ = tangents
+    return jax.jvp(lambda h, m, x: _sums(h, m, x, idx_t, box, kernel, ndim), (h, m, x), (dh, dm, dx))
 
 
 def _residual(h, m, hfact, rho_sum, drho_dh, ndim):
@@ -93,12 +106,13 @@ def solve_density(h0, m, hfact, x, idx, box: Box, kernel: Kernel, ndim: int, tol
     m_s, hfact_s, x_s = (jax.lax.stop_gradient(a) for a in (m, hfact, x))
 
     def cond(carry):
-        _, _, _, it, done = carry
+        it, done = carry[3:5]
         return (it < max_iter) & ~jnp.all(done)
 
     def body(carry):
-        h, lo, hi, it, done = carry
-        g, dg = _residual(h, m_s, hfact_s, *_sums(h, m_s, x_s, idx_t, box, kernel, ndim), ndim)
+        h, lo, hi, it, done = carry[:5]
+        sums = _sums(h, m_s, x_s, idx_t, box, kernel, ndim)
+        g, dg = _residual(h, m_s, hfact_s, sums[0], sums[1], ndim)
         # g < 0 ⇔ h below the root (ρ_h falls faster than ρ_sum as h grows)
         lo = jnp.where(g < 0, h, lo)
         hi = jnp.where(g > 0, h, hi)
@@ -109,15 +123,21 @@ def solve_density(h0, m, hfact, x, idx, box: Box, kernel: Kernel, ndim: int, tol
         h_new = jnp.where(bad, bisect, h_new)
         conv = jnp.abs(h_new - h) < tol * h
         h_new = jnp.where(done, h, h_new)
-        return h_new, lo, hi, it + 1, done | conv
+        # the sums of this pass and the h they were taken at
+        return h_new, lo, hi, it + 1, done | conv, h, sums
 
-    init = (h0, jnp.zeros_like(h0), jnp.full_like(h0, jnp.inf), jnp.asarray(0), jnp.zeros(h0.shape, bool))
-    h_it, _, _, n_iter, done = jax.lax.while_loop(cond, body, init)
+    zero = jnp.zeros_like(h0)
+    init = (h0, zero, jnp.full_like(h0, jnp.inf), jnp.asarray(0), jnp.zeros(h0.shape, bool), h0,
+            (zero, zero, zero))
+    h_it, _, _, n_iter, done, h_last, (rs, dr, d2r) = jax.lax.while_loop(cond, body, init)
     h_star = jax.lax.stop_gradient(h_it)
+    # the sums at h* from the last pass, at h* - delta (module docstring)
+    delta = h_star - h_last
+    extrapolated = (rs + delta * (dr + 0.5 * delta * d2r), dr + delta * d2r, d2r)
 
     # one differentiable Newton step from the root: value unchanged to O(tol²),
     # derivative = implicit-function derivative
-    rho_sum, drho_dh_star, d2rho_dh2 = _root_sums(h_star, m, x, idx_t, box, kernel, ndim)
+    rho_sum, drho_dh_star, d2rho_dh2 = _sums_at_root(h_star, m, x, idx_t, box, kernel, ndim, extrapolated)
     g, dg = _residual(h_star, m, hfact, rho_sum, drho_dh_star, ndim)
     h = h_star - g / dg
     # Σ m ∂W/∂h at the differentiable h, to first order about h* (module docstring)

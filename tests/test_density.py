@@ -76,10 +76,11 @@ def _perturbed_2d_lattice(n, seed):
 
 
 def test_omega_at_phantom_tolerance_is_the_grad_h_term_at_the_returned_h():
-    """At h_tol = 1e-4 the solve's one final pass gives Ω from Σ m ∂W/∂h expanded about
-    the root h* to first order; at the returned h it equals the exact grad-h term to
-    O((h - h*)²): measured 7e-16 here (6.5e-9 without the first-order term), asserted
-    below 1e-12."""
+    """At h_tol = 1e-4 Ω comes from Σ m ∂W/∂h at the last pass, at h* - δ (δ the last
+    Newton step), extrapolated to the root h* and then to the returned h, both to first
+    order in ∂²; at the returned h it equals the exact grad-h term to O(δ²): measured
+    1.6e-9 here (1.1e-5 without the first-order term of the extrapolation), asserted
+    below 1e-8."""
     kernel = get_kernel("m4")
     n = 16
     lat, m, nl = _perturbed_2d_lattice(n, seed=7)
@@ -91,7 +92,7 @@ def test_omega_at_phantom_tolerance_is_the_grad_h_term_at_the_returned_h():
     drho_dh = jax.vmap(lambda a: jax.grad(lambda ha: _brute_rho_jax(lat.x, m, h.at[a].set(ha), lat.box,
                                                                       kernel)[a])(h[a]))(jnp.arange(lat.n))
     omega = 1 + h * drho_dh / (2 * dens.rho)
-    assert float(jnp.max(jnp.abs(omega - dens.omega))) < 1e-12
+    assert float(jnp.max(jnp.abs(omega - dens.omega))) < 1e-8
 
 
 def test_omega_derivative_is_the_derivative_of_the_solve():
