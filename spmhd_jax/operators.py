@@ -74,8 +74,8 @@ def neighbour_loop(x, idx, box: Box, body, carry, *, slot_major=False):
     ``x`` is (N, d); inside the loop vectors are component-major (d, N).  ``idx`` is
     (N, K), or (K, N) with ``slot_major=True``: the loop visits the rows slot by slot,
     so it transposes (N, K) rows first (11 ms for 27,648 × 110 int32 indices, once per
-    call: a caller that runs several passes over one set of rows, like the density
-    iteration, transposes once and passes them slot-major).
+    call: a caller that runs several passes over one set of rows transposes once and
+    passes them slot-major; ``blocked_neighbour_loop`` transposes block by block).
 
     A slot that is padding in every row is skipped (``lax.cond``): the capacity is
     chosen above the largest count (``NeighbourSearch.allocate``'s margin), so the last
@@ -147,8 +147,7 @@ def blocked_neighbour_loop(x, idx, box: Box, body, carry, a_side, *, slot_major=
     slots are visited in the same order with the same operations (XLA's code for another
     array length may round a last bit differently).
     """
-    idx_t = idx if slot_major else idx.T
-    n = idx_t.shape[1]
+    n = idx.shape[1] if slot_major else idx.shape[0]
     x_t = x.T
     B = min(BLOCK if block is None else block, n)
     n_blocks = -(-n // B)
@@ -156,9 +155,12 @@ def blocked_neighbour_loop(x, idx, box: Box, body, carry, a_side, *, slot_major=
 
     def one(k, out):
         s = jnp.minimum(k * B, n - B)
-        a_index = s + jnp.arange(B, dtype=idx_t.dtype)
+        a_index = s + jnp.arange(B, dtype=idx.dtype)
         a = cut(a_side, s)
-        c = _slot_loop(cut(x_t, s), x_t, cut(idx_t, s), a_index, n, box,
+        # (N, K) rows are cut and turned slot-major block by block: no transposed copy
+        # of the whole list (as fast, measured; 0.4 kB per particle less at 64³)
+        rows = cut(idx, s) if slot_major else jax.lax.dynamic_slice_in_dim(idx, s, B, axis=0).T
+        c = _slot_loop(cut(x_t, s), x_t, rows, a_index, n, box,
                        lambda c, nb: body(c, nb, a), cut(carry, s))
         return jax.tree.map(lambda o, v: jax.lax.dynamic_update_slice_in_dim(o, v, s, axis=-1), out, c)
 
