@@ -62,7 +62,7 @@ Backends
 (``vmap_method='sequential'``).  Where h is nearly uniform (max h ≤ 2 min h) and the
 grid is not mostly empty, it is the numba cell list of ``cell_list`` (threaded over
 columns of cells; rows independent of the thread count): on the 3D Orszag-Tang slab at
-nx = 64, 2.1–2.6 µs per particle per rebuild on 2 cores against 10–13 µs for the tree
+nx = 64, 1.1–1.3 µs per particle per rebuild on 2 cores against 10–13 µs for the tree
 below, the same pair sets.  Otherwise it is a ``scipy.spatial.cKDTree``.  Particles are grouped into
 levels of h (ratio 1.25 between levels); pairs inside a level come from
 ``query_pairs`` and pairs with lower levels from ``sparse_distance_matrix``, both with
@@ -565,7 +565,7 @@ class NeighbourSearch:
         """Outside jit: build the list, choosing K = ceil(margin · max count) and
         K_s = min(ceil(margin · max support count), K), the support count of a row being its
         entries within R max(h_a, h_b) (``support_rows``; for rows ordered by eq. (3),
-        K_s = min(ceil(1.15 margin · max near count), K)), or the given
+        K_s = ceil(1.15 margin · max near count) where that is below K), or the given
         ``capacity`` / ``support_capacity``.  Raises ValueError for invalid input,
         including a periodic box with L/2 ≤ (1+s) R max(h)."""
         if isinstance(x, jax.core.Tracer) or isinstance(h, jax.core.Tracer):
@@ -591,13 +591,16 @@ class NeighbourSearch:
         counts = _support_counts(xn.astype(np.float64), hn.astype(np.float64), np.asarray(idx),
                                  self.box, self.kernel_radius)
         K = int(idx.shape[1])
-        # K_s also holds the near entries of ordered rows (near_rows), with more room:
-        # their largest count jumps once a lattice is perturbed (3D Orszag-Tang slab: from
-        # 56 to 72-74 in the first step; the support counts follow K_s's margin alone)
-        ordered = near is not None and np.all(near <= count)
-        Ks = min(int(support_capacity), K) if support_capacity is not None else min(
-            _choose_capacity(near, _NEAR_ROOM * margin, xn.shape[0]) if ordered
-            else _choose_capacity(counts, margin, xn.shape[0]), K)
+        # K_s also holds the near entries of ordered rows (near_rows), with more room
+        # where that stays below K (K_s = K: no compaction): their largest count jumps once
+        # a lattice is perturbed (3D Orszag-Tang slab: from 56 to 72-74 in the first step)
+        if support_capacity is not None:
+            Ks = min(int(support_capacity), K)
+        else:
+            Ks = min(_choose_capacity(counts, margin, xn.shape[0]), K)
+            if near is not None and np.all(near <= count):
+                Ks_near = _choose_capacity(near, _NEAR_ROOM * margin, xn.shape[0])
+                Ks = Ks_near if Ks_near < K else Ks
         return NeighbourList(idx=jnp.asarray(idx), count=jnp.asarray(count), x_build=x, h_build=h,
                              support_count=jnp.asarray(counts), support_capacity=Ks, aux=aux,
                              near_count=None if near is None else jnp.asarray(near))
