@@ -36,8 +36,8 @@ the rates are evaluated, and if the solved h is nowhere above (1 + δ) h⁰, eve
 inside the kernel supports is among those first ``near_count`` entries, so the rows cut
 there serve the force pass as the compacted rows of ``support_rows`` do, without its
 scatter (``near_rows``; the extra entries lie outside the supports and add exact zeros).
-The k-d tree path and jax-md do not order their rows: their ``near_count`` is K + 1
-(never usable).
+The k-d tree path does not order its rows (its ``near_count`` is K + 1, never usable),
+nor does jax-md (``near_count`` None); their rows are always compacted.
 
 Capacity and failure.  ``allocate`` (outside jit) chooses the row capacity
 ``K = ceil(margin · max count)``.  ``build`` (inside jit) keeps ``K``; ``count`` holds
@@ -155,7 +155,8 @@ class NeighbourList(eqx.Module):
     aux:      backend state (None for ``native``; the jax-md list and its static
               geometry for ``jaxmd``).  Not part of the public interface.
     near_count: (N,) int32 number of entries of (3) at the start of each row, at the
-              last build (module docstring); K + 1 where the rows are not ordered.
+              last build (module docstring); K + 1 where the native search did not
+              order them (the k-d tree path); None for the jax-md backend.
     """
 
     idx: jnp.ndarray
@@ -598,7 +599,7 @@ class NeighbourSearch:
             Ks = min(int(support_capacity), K)
         else:
             Ks = min(_choose_capacity(counts, margin, xn.shape[0]), K)
-            if near is not None and np.all(near <= count):
+            if near is not None and np.all(near <= count):   # ordered (not the K + 1 mark)
                 Ks_near = _choose_capacity(near, _NEAR_ROOM * margin, xn.shape[0])
                 Ks = Ks_near if Ks_near < K else Ks
         return NeighbourList(idx=jnp.asarray(idx), count=jnp.asarray(count), x_build=x, h_build=h,
