@@ -22,9 +22,9 @@ Each case runs in a fresh subprocess (so its peak memory is its own) and reports
 - wall and process-CPU ns per particle per step over ``--steps`` steps (the chunk compiled
   as ``integrate.run`` runs it, ``advance_in_place``),
 - neighbour-list rebuilds per step and the share of one step that one rebuild, the
-  density/h solve, the compaction of the rows to the kernel supports
-  (``neighbours.support_rows``) and the rates take (each jitted alone, so the shares add up to about,
-  not exactly, 1 with rebuilds amortised),
+  density/h solve and the rates take (each jitted alone, so the shares add up to about,
+  not exactly, 1 with rebuilds amortised); the rates on the row prefixes of the last
+  state (``NeighbourSearch.support_prefix``, whose mean length is reported),
 - peak resident memory per particle (kB), total and above the footprint after import
   and set-up.
 
@@ -139,27 +139,25 @@ def measure(kind: str, n: int, layers: int, lattice: str, steps: int, dtype: str
     solve = jax.jit(lambda h, m, hf, x, idx: density.solve_density(
         h, m, hf, x, idx, config.box, config.kernel_fn, 3, config.h_tol, config.h_max_iter))
     dens = solve(s.h, s.m, params.hfact, s.x, nl.idx)
-    rates = jax.jit(lambda v, u, a, aB, psi, m, x, idx, w, d: compute_rates(
-        v, u, a, aB, psi, m, x, idx, fluid_state(u, w, d, config, params), config, params))
-    support = jax.jit(lambda x, h, nl: search.support_rows(x, h, nl)[0])
+    rates = jax.jit(lambda v, u, a, aB, psi, m, x, idx, w, d, length: compute_rates(
+        v, u, a, aB, psi, m, x, idx, fluid_state(u, w, d, config, params), config, params, length=length))
     t_build = _timed(build, s.x, s.h, nl)
     t_solve = _timed(solve, s.h, s.m, params.hfact, s.x, nl.idx)
-    t_support = _timed(support, s.x, dens.h, nl)
-    idx = support(s.x, dens.h, nl)
+    length = jax.jit(search.support_prefix)(s.x, dens.h, nl)
     w = s.B / dens.rho[:, None] if config.mhd else s.B
-    t_rates = _timed(rates, s.v, s.u, s.alpha, s.alpha_B, s.psi, s.m, s.x, idx, w, dens)
+    t_rates = _timed(rates, s.v, s.u, s.alpha, s.alpha_B, s.psi, s.m, s.x, nl.idx, w, dens, length)
     per_step = wall / steps
     npart = s.n
     return dict(
         scene=kind, lattice=lattice if kind == "ot" else "cubic", layers=layers if kind == "ot" else n,
         skin=config.neighbour_skin, n=n, particles=npart, dtype=dtype, physics="mhd" if with_mhd else "hydro", steps=steps,
-        capacity=nl.capacity, support_capacity=nl.support_capacity, mean_neighbours=float(jnp.mean(nl.count)), h_iterations_last=int(dens.n_iter),
+        capacity=nl.capacity, mean_prefix=float(jnp.mean(length)), mean_neighbours=float(jnp.mean(nl.count)), h_iterations_last=int(dens.n_iter),
         rebuilds_per_step=(int(out.n_builds) - builds0) / steps,
         prepare_s=prepare_s, compile_s=compile_s,
         wall_ns_per_particle_step=1e9 * per_step / npart,
         cpu_ns_per_particle_step=1e9 * cpu / steps / npart,
         share_neighbour_build=t_build / per_step, share_density=t_solve / per_step,
-        share_support_rows=t_support / per_step, share_rates=t_rates / per_step,
+        share_rates=t_rates / per_step,
         peak_rss_kb_per_particle=peak_kb / npart,
         run_rss_kb_per_particle=max(peak_kb - base_kb, 0) / npart,
     )
@@ -221,15 +219,15 @@ def main(argv=None):
 
 def _print_row(r, header):
     if header:
-        print(f"{'scene':>5} {'lattice':>12} {'physics':>7} {'n':>4} {'N':>7} {'dtype':>7} {'K':>4} {'K_s':>4} {'nbrs':>5} "
+        print(f"{'scene':>5} {'lattice':>12} {'physics':>7} {'n':>4} {'N':>7} {'dtype':>7} {'K':>4} {'nbrs':>5} {'pref':>5} "
               f"{'compile s':>9} {'cached s':>8} {'wall ns/p/st':>12} {'cpu ns/p/st':>11} {'reb/st':>6} "
-              f"{'nbr':>5} {'dens':>5} {'supp':>5} {'rates':>5} {'kB/p':>6} {'run kB/p':>8}")
+              f"{'nbr':>5} {'dens':>5} {'rates':>5} {'kB/p':>6} {'run kB/p':>8}")
     cached = "-" if r["compile_cached_s"] is None else f"{r['compile_cached_s']:.1f}"
     print(f"{r['scene']:>5} {r['lattice']:>12} {r['physics']:>7} {r['n']:>4} {r['particles']:>7} {r['dtype']:>7} "
-          f"{r['capacity']:>4} {r['support_capacity']:>4} {r['mean_neighbours']:>5.1f} {r['compile_cold_s']:>9.1f} {cached:>8} "
+          f"{r['capacity']:>4} {r['mean_neighbours']:>5.1f} {r['mean_prefix']:>5.1f} {r['compile_cold_s']:>9.1f} {cached:>8} "
           f"{r['wall_ns_per_particle_step']:>12.0f} {r['cpu_ns_per_particle_step']:>11.0f} "
           f"{r['rebuilds_per_step']:>6.2f} {r['share_neighbour_build']:>5.2f} {r['share_density']:>5.2f} "
-          f"{r['share_support_rows']:>5.2f} {r['share_rates']:>5.2f} {r['peak_rss_kb_per_particle']:>6.1f} {r['run_rss_kb_per_particle']:>8.1f}",
+          f"{r['share_rates']:>5.2f} {r['peak_rss_kb_per_particle']:>6.1f} {r['run_rss_kb_per_particle']:>8.1f}",
           flush=True)
 
 

@@ -112,9 +112,8 @@ def make_ensemble(scene: Scene, params=None, seeds=None, v_noise: float = 0.01, 
         states.append(integrate.prepare(Scene(s, scene.config, p, scene.meta)).state)
     search = integrate.neighbour_search(scene.config)
     nls = [integrate.allocate_neighbours(s, scene.config, margin=margin) for s in states]
-    k, ks = max(nl.capacity for nl in nls), max(nl.support_capacity for nl in nls)
-    nls = [nl if (nl.capacity, nl.support_capacity) == (k, ks) else search.allocate(s.x, s.h, capacity=k, support_capacity=ks)
-           for nl, s in zip(nls, states)]
+    k = max(nl.capacity for nl in nls)
+    nls = [nl if nl.capacity == k else search.allocate(s.x, s.h, capacity=k) for nl, s in zip(nls, states)]
     return Ensemble(state=stack(states), params=stack(plist), nl=stack(nls), config=scene.config)
 
 

@@ -49,7 +49,7 @@ import numpy as np
 
 from .config import Config, Params
 from .density import solve_density
-from .neighbours import NeighbourList, NeighbourSearch, near_rows, near_usable
+from .neighbours import NeighbourList, NeighbourSearch
 from .physics import mhd, nonideal
 from .rates import Fluid, Rates, compute_rates, fluid_state, nonideal_diffusion_rates, potential_field
 from .scene import Scene
@@ -150,17 +150,16 @@ def predicted_h(h, divv, dt, ndim):
 
 
 def locate(x, h_guess, m, nl: NeighbourList, config: Config, params: Params, batch_axis=None):
-    """Neighbour update and density/h solve at positions ``x``: (nl, idx, dens, stale, rebuilt).
+    """Neighbour update and density/h solve at positions ``x``: (nl, length, dens, stale,
+    rebuilt).
 
-    ``idx``: the rows of ``nl`` compacted to the kernel supports at the solved h
-    (``NeighbourSearch.support_rows``: the same sums over about 0.6 of the slots in 3D),
-    on which every later pass runs; just after a rebuild, if h grew by at most h_margin
-    in the solve, the ordered rows cut after their near entries instead
-    (``neighbours.near_rows``: no pass over the rows, the same sums bit for bit).
-    ``batch_axis``: the name of an enclosing ``vmap`` axis (``ensemble.py``); the rebuild
-    decision is then shared by the batch (any member's need rebuilds every member's list),
-    and so is the choice of the near rows, which keeps each ``lax.cond`` a cond instead of
-    a select that computes both branches every step."""
+    ``length``: per row of ``nl.idx``, the prefix that holds every pair inside the kernel
+    supports at the solved h (``NeighbourSearch.support_prefix``: the near entries while
+    (4) of ``neighbours`` holds, about two thirds of the row in 3D, else the whole row), the
+    ``length`` of the force pass.  ``batch_axis``: the name of an enclosing ``vmap`` axis
+    (``ensemble.py``); the rebuild decision is then shared by the batch (any member's need
+    rebuilds every member's list), which keeps the ``lax.cond`` a cond instead of a select
+    that builds every step."""
     search = neighbour_search(config)
     xs, hs = jax.lax.stop_gradient(x), jax.lax.stop_gradient(h_guess)
     # rebuild now if the list could not cover h growing by h_margin during the solve
@@ -172,14 +171,7 @@ def locate(x, h_guess, m, nl: NeighbourList, config: Config, params: Params, bat
                          config.ndim, config.h_tol, config.h_max_iter)
     h_solved = jax.lax.stop_gradient(dens.h)
     stale = search.needs_rebuild(xs, h_solved, nl)
-    if nl.near_count is None or nl.support_capacity >= nl.capacity:
-        idx, nl = search.support_rows(xs, h_solved, nl)
-    else:
-        near = near_usable(h_solved, nl, search.near_margin, rebuild)
-        if batch_axis is not None:
-            near = jax.lax.psum((~near).astype(jnp.int32), batch_axis) == 0
-        idx, nl = jax.lax.cond(near, lambda: near_rows(nl), lambda: search.support_rows(xs, h_solved, nl))
-    return nl, idx, dens, stale, rebuild
+    return nl, search.support_prefix(xs, h_solved, nl), dens, stale, rebuild
 
 
 def sts_cycle(w, u, dt, dens, m, x, nl_idx, config: Config, params: Params):
@@ -214,22 +206,23 @@ def evaluate(x, v, u, alpha, alpha_B, field, psi, h_guess, m, nl: NeighbourList,
              params: Params, field_is_physical: bool = False, batch_axis=None):
     """Neighbour update, density/h solve and rates at one (predicted) state.
 
-    Returns (nl, idx, dens, fluid, rates, stale, rebuild), ``idx`` the compacted rows of
-    ``locate`` on which the passes run.
+    Returns (nl, length, dens, fluid, rates, stale, rebuild), ``length`` the prefixes of
+    ``locate`` on which the force pass ran.
     ``field`` is the evolved field variable (B/ρ or B), or the physical B if
     ``field_is_physical`` (at the start, before ρ is known), or ``State.potential`` when
     the field comes from potentials (``Config.potential_field``); ``psi`` is ψ/c_h.
     """
-    nl, idx, dens, stale, rebuild = locate(x, h_guess, m, nl, config, params, batch_axis)
+    nl, length, dens, stale, rebuild = locate(x, h_guess, m, nl, config, params, batch_axis)
     if config.potential_field:
-        B = potential_field(field, m, x, idx, dens, config)
+        B = potential_field(field, m, x, nl.idx, dens, config)
         fluid = fluid_state(u, None, dens, config, params, B=B)
-        rates = compute_rates(v, u, alpha, alpha_B, psi, m, x, idx, fluid, config, params, potential=field)
-        return nl, idx, dens, fluid, rates, stale, rebuild
+        rates = compute_rates(v, u, alpha, alpha_B, psi, m, x, nl.idx, fluid, config, params, potential=field,
+                              length=length)
+        return nl, length, dens, fluid, rates, stale, rebuild
     w = mhd.to_evolved(field, dens.rho, config.induction) if field_is_physical else field
     fluid = fluid_state(u, w, dens, config, params)
-    rates = compute_rates(v, u, alpha, alpha_B, psi, m, x, idx, fluid, config, params)
-    return nl, idx, dens, fluid, rates, stale, rebuild
+    rates = compute_rates(v, u, alpha, alpha_B, psi, m, x, nl.idx, fluid, config, params, length=length)
+    return nl, length, dens, fluid, rates, stale, rebuild
 
 
 def _status(code, step, time, particle=-1, value=0.0):
@@ -299,19 +292,20 @@ def step(carry: Carry, params: Params, config: Config, t_end, dt_min, batch_axis
     h_guess = predicted_h(s.h, r.divv, dt, d)
 
     if config.sts_substeps > 0:   # K(Δt/2) · drift · D(Δt) · K(Δt/2): module docstring
-        nl, idx, dens, stale, rebuilt = locate(x_new, h_guess, s.m, carry.nl, config, params, batch_axis)
-        w_half, u_half, n_sub = sts_cycle(w_half, u_half, dt, dens, s.m, x_new, idx, config, params)
+        nl, length, dens, stale, rebuilt = locate(x_new, h_guess, s.m, carry.nl, config, params, batch_axis)
+        w_half, u_half, n_sub = sts_cycle(w_half, u_half, dt, dens, s.m, x_new, nl.idx, config, params)
         w_pred, u_pred = w_half + 0.5 * dt * r.dwdt, u_half + 0.5 * dt * r.dudt
         fluid = fluid_state(u_pred, w_pred, dens, config, params)
-        rates = compute_rates(v_pred, u_pred, al_pred, aB_pred, psi_pred, s.m, x_new, idx, fluid, config, params)
+        rates = compute_rates(v_pred, u_pred, al_pred, aB_pred, psi_pred, s.m, x_new, nl.idx, fluid, config,
+                              params, length=length)
     else:
-        nl, idx, dens, fluid, rates, stale, rebuilt = evaluate(x_new, v_pred, u_pred, al_pred, aB_pred, w_pred,
+        nl, _, dens, fluid, rates, stale, rebuilt = evaluate(x_new, v_pred, u_pred, al_pred, aB_pred, w_pred,
                                                           psi_pred, h_guess, s.m, carry.nl, config, params,
                                                           batch_axis=batch_axis)
         n_sub = 0
     w_new = w_half + 0.5 * dt * rates.dwdt
     if config.potential_field:   # the field of the corrected potentials: one more pass
-        B_new = potential_field(w_new, s.m, x_new, idx, dens, config)
+        B_new = potential_field(w_new, s.m, x_new, nl.idx, dens, config)
         s = eqx.tree_at(lambda q: q.potential, s, w_new)
     else:
         B_new = mhd.to_physical(w_new, dens.rho, config.induction)

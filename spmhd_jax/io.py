@@ -227,8 +227,7 @@ def restart(path):
     neighbour list is rebuilt from the stored build positions, smoothing lengths and
     capacity (with the native backend these give the same rows, so the next steps are
     identical; the jax-md backend's rows may come out in another order, which changes
-    the last bits of the sums).  The kernel-support capacity is chosen anew at the build
-    data (``neighbours.support_rows``: the sums do not depend on it).
+    the last bits of the sums).
     """
     import jax.numpy as jnp
 

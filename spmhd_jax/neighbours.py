@@ -26,18 +26,24 @@ current ``h``, ``|r_ab| ≥ R max(h_a, h_b)``.  ``needs_rebuild`` is exactly ``n
 is ``lax.cond(needs_rebuild, build, identity)``; under ``vmap`` a batched predicate turns
 the cond into a select, so batch members should share one rebuild decision.
 
-Near partners first.  The native cell list also orders each row: the entries with
+Near partners first.  Every backend also orders each row: the entries with
 
     |r_ab| < R (1 + δ) max(h⁰_a, h⁰_b)                                   (3)
 
 (δ = ``near_margin``, the growth of h allowed for during the density solve) come first,
-``near_count`` of them, then the rest of (1).  Just after a build at the positions where
-the rates are evaluated, and if the solved h is nowhere above (1 + δ) h⁰, every pair
-inside the kernel supports is among those first ``near_count`` entries, so the rows cut
-there serve the force pass as the compacted rows of ``support_rows`` do, without its
-scatter (``near_rows``; the extra entries lie outside the supports and add exact zeros).
-The k-d tree path does not order its rows (its ``near_count`` is K + 1, never usable),
-nor does jax-md (``near_count`` None); their rows are always compacted.
+``near_count`` of them, then the rest of (1).  The argument for (2) with δ in place of s
+says that while
+
+    R (1 + δ) h⁰_a − R h_a ≥ 2 d_max   for every a                        (4)
+
+every pair inside the kernel supports at the current (x, h) is among the first
+``near_count`` entries of its rows.  ``support_prefix`` gives, per row, the prefix the
+pair passes must visit: ``near_count`` where (4) holds (just after a build, whenever h
+grew by at most δ), the whole row otherwise.  The later entries of a row lie outside
+the supports, where every pair term vanishes, so visiting only the prefixes
+(``operators.blocked_neighbour_loop``'s ``length``) gives the sums over the whole rows
+bit for bit; on the 3D Orszag-Tang slab at t = 0 the prefix holds 56 of the 84 entries
+(skin 0.15).
 
 Capacity and failure.  ``allocate`` (outside jit) chooses the row capacity
 ``K = ceil(margin · max count)``.  ``build`` (inside jit) keeps ``K``; ``count`` holds
@@ -133,8 +139,6 @@ _JAXMD_GUARD = 1e-6
 # (3) is widened by this relative amount, so that a pair inside the supports is never
 # judged outside (3) by the rounding of another precision (float32 states)
 _NEAR_GUARD = 1e-6
-# extra room of K_s over the allocation's near counts (NeighbourSearch.allocate)
-_NEAR_ROOM = 1.15
 
 
 class NeighbourList(eqx.Module):
@@ -147,26 +151,18 @@ class NeighbourList(eqx.Module):
               module docstring).
     x_build:  (N, ndim) positions at the last build.
     h_build:  (N,) smoothing lengths at the last build.
-    support_count: (N,) int32 number of entries inside the kernel support,
-              |r_ab| < R max(h_a, h_b), at the last ``support_rows`` (at allocation:
-              at the allocation's x, h); may exceed ``support_capacity``: overflow.
-    support_capacity: K_s, the row capacity of ``support_rows`` (static; K_s = K
-              means no compaction).
+    near_count: (N,) int32 number of entries of (3), which come first in each row, at
+              the last build (module docstring; K + 1 where the build failed).
     aux:      backend state (None for ``native``; the jax-md list and its static
               geometry for ``jaxmd``).  Not part of the public interface.
-    near_count: (N,) int32 number of entries of (3) at the start of each row, at the
-              last build (module docstring); K + 1 where the native search did not
-              order them (the k-d tree path); None for the jax-md backend.
     """
 
     idx: jnp.ndarray
     count: jnp.ndarray
     x_build: jnp.ndarray
     h_build: jnp.ndarray
-    support_count: jnp.ndarray
-    support_capacity: int = eqx.field(static=True)
+    near_count: jnp.ndarray
     aux: Any = None
-    near_count: Any = None
 
     @property
     def capacity(self) -> int:
@@ -175,13 +171,12 @@ class NeighbourList(eqx.Module):
 
     @property
     def excess(self) -> jnp.ndarray:
-        """(N,) entries beyond the capacities: max(count - K, support_count - K_s)."""
-        return jnp.maximum(self.count - self.capacity, self.support_count - self.support_capacity)
+        """(N,) entries beyond the capacity, count - K."""
+        return self.count - self.capacity
 
     @property
     def overflow(self) -> jnp.ndarray:
-        """True where the last build or support compaction did not fit (or the build
-        failed): reallocate outside jit."""
+        """True where the last build did not fit (or failed): reallocate outside jit."""
         return jnp.max(self.excess) > 0
 
     @property
@@ -447,15 +442,37 @@ def _native_rows_parallel(x, h, box: Box, factor, K, n_threads):
 
 def _host_rows(x, h, box: Box, factor, K, near_factor):
     """Padded rows (N, K), counts of eq. (1) and near counts of eq. (3) (``near_factor``
-    = R (1 + δ)) on the host (x, h float64): the cell list (``cell_list``, near entries
-    first) where ``cell_list.applies``, else the threaded k-d tree (rows not ordered: near
-    counts K + 1).  ``K = 0`` gives the counts alone."""
+    = R (1 + δ)), near entries first, on the host (x, h float64): the cell list
+    (``cell_list``) where ``cell_list.applies``, else the threaded k-d tree, its rows
+    ordered afterwards (``_near_first``).  ``K = 0`` gives the counts alone."""
     from . import cell_list   # numba is imported by the native search only
 
     if cell_list.applies(x, h, box, factor):
         return cell_list.rows(x, h, box, factor, K, _search_threads(), near_factor)
     idx, count = _native_rows_parallel(x, h, box, factor, K, _search_threads())
-    return idx, count, np.full(x.shape[0], K + 1, np.int32)
+    return idx, count, _near_first(x, h, idx, box, near_factor)
+
+
+def _near_first(x, h, idx, box: Box, near_factor):
+    """Host, in place: each row of ``idx`` (padded with N) reordered so that its entries
+    of eq. (3), |r_ab| < near_factor max(h_a, h_b), come first (stable: the others keep
+    their order after them); returns their counts.  In blocks of rows, so that the
+    float64 temporaries stay small."""
+    n, K = idx.shape
+    near = np.zeros(n, np.int32)
+    for a0 in range(0, n, _FILL_BLOCK):
+        rows = idx[a0:a0 + _FILL_BLOCK]
+        a = np.arange(a0, a0 + len(rows), dtype=np.intp)[:, None]
+        listed = rows < n
+        b = np.where(listed, rows, a).astype(np.intp)
+        a = np.broadcast_to(a, b.shape)
+        d2 = _pair_distance_squared(x, a.ravel(), b.ravel(), box).reshape(b.shape)
+        rm = near_factor * np.maximum(h[a], h[b])
+        first = listed & (d2 < rm * rm)
+        order = np.argsort(~first, axis=1, kind="stable")
+        idx[a0:a0 + len(rows)] = np.take_along_axis(rows, order, axis=1)
+        near[a0:a0 + len(rows)] = np.count_nonzero(first, axis=1)
+    return near
 
 
 def _host_native(x, h, *, box: Box, factor: float, K: int, near_factor: float):
@@ -558,17 +575,10 @@ class NeighbourSearch:
         return bad
 
     # -- public API ------------------------------------------------------------------
-    def support_rows(self, x, h, nl: NeighbourList):
-        """``support_rows`` (module function) with this search's kernel radius."""
-        return support_rows(x, h, nl, self.box, self.kernel_radius)
-
-    def allocate(self, x, h, capacity=None, margin=1.3, support_capacity=None) -> NeighbourList:
-        """Outside jit: build the list, choosing K = ceil(margin · max count) and
-        K_s = min(ceil(margin · max support count), K), the support count of a row being its
-        entries within R max(h_a, h_b) (``support_rows``; for rows ordered by eq. (3),
-        K_s = ceil(1.15 margin · max near count) where that is below K), or the given
-        ``capacity`` / ``support_capacity``.  Raises ValueError for invalid input,
-        including a periodic box with L/2 ≤ (1+s) R max(h)."""
+    def allocate(self, x, h, capacity=None, margin=1.3) -> NeighbourList:
+        """Outside jit: build the list, choosing K = ceil(margin · max count), or the
+        given ``capacity``.  Raises ValueError for invalid input, including a periodic
+        box with L/2 ≤ (1+s) R max(h)."""
         if isinstance(x, jax.core.Tracer) or isinstance(h, jax.core.Tracer):
             raise ValueError("NeighbourSearch.allocate chooses array shapes and cannot run inside jit; "
                              "call it outside and use build/update inside")
@@ -579,32 +589,15 @@ class NeighbourSearch:
             if int(capacity) != capacity or int(capacity) < 1:
                 raise ValueError(f"NeighbourSearch.allocate: capacity={capacity!r}; need an int >= 1")
             capacity = int(capacity)
-        if support_capacity is not None and (int(support_capacity) != support_capacity or int(support_capacity) < 1):
-            raise ValueError(f"NeighbourSearch.allocate: support_capacity={support_capacity!r}; need an int >= 1")
         xn, hn = self._check_inputs(x, h)
         x = jnp.asarray(x)
         h = jnp.asarray(h)
         if self.backend == "native":
             idx, count, near, aux = self._allocate_native(xn, hn, capacity, margin)
         else:
-            idx, count, aux = self._allocate_jaxmd(x, h, xn, hn, capacity, margin)
-            near = None
-        counts = _support_counts(xn.astype(np.float64), hn.astype(np.float64), np.asarray(idx),
-                                 self.box, self.kernel_radius)
-        K = int(idx.shape[1])
-        # K_s also holds the near entries of ordered rows (near_rows), with more room
-        # where that stays below K (K_s = K: no compaction): their largest count jumps once
-        # a lattice is perturbed (3D Orszag-Tang slab: from 56 to 72-74 in the first step)
-        if support_capacity is not None:
-            Ks = min(int(support_capacity), K)
-        else:
-            Ks = min(_choose_capacity(counts, margin, xn.shape[0]), K)
-            if near is not None and np.all(near <= count):   # ordered (not the K + 1 mark)
-                Ks_near = _choose_capacity(near, _NEAR_ROOM * margin, xn.shape[0])
-                Ks = Ks_near if Ks_near < K else Ks
+            idx, count, near, aux = self._allocate_jaxmd(x, h, xn, hn, capacity, margin)
         return NeighbourList(idx=jnp.asarray(idx), count=jnp.asarray(count), x_build=x, h_build=h,
-                             support_count=jnp.asarray(counts), support_capacity=Ks, aux=aux,
-                             near_count=None if near is None else jnp.asarray(near))
+                             near_count=jnp.asarray(near), aux=aux)
 
     def build(self, x, h, nl: NeighbourList) -> NeighbourList:
         """jit-compatible rebuild keeping nl's capacity K; ``count`` records the true
@@ -616,12 +609,10 @@ class NeighbourSearch:
             aux = nl.aux
             fail = self._failure(x, h)
         else:
-            idx, count, aux, fail_jm = self._jaxmd_rows(x, h, nl.capacity, nl.aux)
+            idx, count, near, aux, fail_jm = self._jaxmd_rows(x, h, nl.capacity, nl.aux)
             fail = self._failure(x, h) | fail_jm
-            near = None
         count = jnp.where(fail, jnp.maximum(count, nl.capacity + 1), count)
-        return NeighbourList(idx=idx, count=count, x_build=x, h_build=h, support_count=nl.support_count,
-                             support_capacity=nl.support_capacity, aux=aux, near_count=near)
+        return NeighbourList(idx=idx, count=count, x_build=x, h_build=h, near_count=near, aux=aux)
 
     def needs_rebuild(self, x, h, nl: NeighbourList) -> jnp.ndarray:
         """jit-compatible scalar bool: not [ R(1+s) h⁰_a − R h_a ≥ 2 d_max for all a ]
@@ -635,6 +626,21 @@ class NeighbourSearch:
         if self.backend == "jaxmd":
             ok = ok & (self.search_factor * jnp.max(h) <= nl.aux.cutoff)
         return ~ok
+
+    def support_prefix(self, x, h, nl: NeighbourList) -> jnp.ndarray:
+        """jit-compatible (N,) int32: per row, the number of leading entries of ``nl.idx``
+        that hold every pair inside the kernel supports, |r_ab| < R max(h_a, h_b), at
+        (x, h): ``near_count`` where (4) of the module docstring holds, else the whole row
+        (min(count, K)).  The ``length`` of the pair loops whose terms vanish outside the
+        supports (the force pass)."""
+        x = jax.lax.stop_gradient(jnp.asarray(x))
+        h = jax.lax.stop_gradient(jnp.asarray(h))
+        d = self.box.minimum_image(x - nl.x_build)
+        dmax = jnp.sqrt(jnp.max(jnp.sum(d * d, axis=-1)))
+        R = self.kernel_radius
+        covered = jnp.all(R * (1.0 + self.near_margin) * nl.h_build - R * h >= 2.0 * dmax)
+        full = jnp.minimum(nl.count, nl.capacity)
+        return jnp.where(covered, jnp.minimum(nl.near_count, full), full)
 
     def update(self, x, h, nl: NeighbourList) -> NeighbourList:
         """lax.cond(needs_rebuild, build, identity)."""
@@ -703,7 +709,8 @@ class NeighbourSearch:
         return displacement
 
     def _jaxmd_filter(self, x, h, cand, K):
-        """Filter jax-md candidate rows to (1); compact to K; true counts."""
+        """Filter jax-md candidate rows to (1), the entries of (3) first; compact to K;
+        true counts and near counts."""
         n = x.shape[0]
         valid = cand < n
         xb = jnp.take(x, cand, axis=0, mode="fill", fill_value=0.0)
@@ -712,15 +719,20 @@ class NeighbourSearch:
         hb = jnp.take(h, cand, axis=0, mode="fill", fill_value=0.0)
         rm = self.search_factor * jnp.maximum(h[:, None], hb)
         mask = valid & (d2 < rm * rm)
+        rn = self.near_factor * jnp.maximum(h[:, None], hb)
+        first = mask & (d2 < rn * rn)
+        rest = mask & ~first
         count = jnp.sum(mask, axis=1, dtype=jnp.int32)
-        slot = jnp.cumsum(mask, axis=1, dtype=jnp.int32) - 1
+        near = jnp.sum(first, axis=1, dtype=jnp.int32)
+        slot = jnp.where(first, jnp.cumsum(first, axis=1, dtype=jnp.int32) - 1,
+                         near[:, None] + jnp.cumsum(rest, axis=1, dtype=jnp.int32) - 1)
         slot = jnp.where(mask & (slot < K), slot, K)
         rows = jnp.broadcast_to(jnp.arange(n, dtype=jnp.int32)[:, None], cand.shape)
         idx = jnp.full((n, K + 1), n, dtype=jnp.int32).at[rows, slot].set(cand.astype(jnp.int32))
-        return idx[:, :K], count
+        return idx[:, :K], count, near
 
     def _allocate_jaxmd(self, x, h, xn, hn, capacity, margin):
-        """(idx, count, aux) of a first build by jax-md, filtered to (1)."""
+        """(idx, count, near_count, aux) of a first build by jax-md, filtered to (1)."""
         from jax_md import partition  # lazy: importing jax-md costs seconds
 
         cutoff = self.search_factor * float(hn.max())
@@ -748,12 +760,12 @@ class NeighbourSearch:
         if bool(nbrs.did_buffer_overflow):  # pragma: no cover - jax-md sizes from the data
             raise ValueError("NeighbourSearch(backend='jaxmd'): jax-md buffer overflow at allocation")
         M = nbrs.idx.shape[1]
-        idx, count = jax.jit(self._jaxmd_filter, static_argnums=3)(x, h, nbrs.idx, M)
+        idx, count, near = jax.jit(self._jaxmd_filter, static_argnums=3)(x, h, nbrs.idx, M)
         n = xn.shape[0]
         K = capacity if capacity is not None else _choose_capacity(np.asarray(count), margin, n)
         idx = idx[:, :K] if K <= M else jnp.pad(idx, ((0, 0), (0, K - M)), constant_values=n)
         aux = _JaxMDAux(nbrs=nbrs, cutoff=float(cutoff), open_axes=open_axes, pad_1d=pad_1d)
-        return idx, count, aux
+        return idx, count, near, aux
 
     @functools.lru_cache(maxsize=16)
     def _jaxmd_fns(self, widths, cutoff_jm, margin, pad_1d):
@@ -772,78 +784,9 @@ class NeighbourSearch:
                              "by the jaxmd backend")
         xe = self._jaxmd_positions(x, aux.open_axes, aux.pad_1d)
         nbrs = aux.nbrs.update(xe)
-        idx, count = self._jaxmd_filter(x, h, nbrs.idx, K)
+        idx, count, near = self._jaxmd_filter(x, h, nbrs.idx, K)
         fail = (self.search_factor * jnp.max(h) > aux.cutoff) | (nbrs.did_buffer_overflow != 0)
-        return idx, count, eqx.tree_at(lambda a: a.nbrs, aux, nbrs), fail
-
-
-def _support_counts(x, h, idx, box: Box, R, chunk=1 << 15):
-    """Host: per row of ``idx`` (padded with N) the entries with |r_ab| < R max(h_a, h_b),
-    in row chunks to bound the temporaries."""
-    n = idx.shape[0]
-    out = np.zeros(n, np.int32)
-    for a0 in range(0, n, chunk):
-        rows = idx[a0:a0 + chunk]
-        listed = rows < n
-        pi = np.nonzero(listed)[0].astype(np.intp) + a0
-        pj = rows[listed].astype(np.intp)
-        rm = R * np.maximum(h[pi], h[pj])
-        inside = _pair_distance_squared(x, pi, pj, box) < rm * rm
-        out[a0:a0 + chunk] = np.bincount(pi[inside] - a0, minlength=len(rows))
-    return out
-
-
-def support_rows(x, h, nl: NeighbourList, box: Box, kernel_radius: float):
-    """The rows of ``nl`` compacted to the pairs inside the kernel supports,
-    |r_ab| < R max(h_a, h_b) at (x, h), in their order in ``nl.idx``: (idx (N, K_s)
-    padded with N, ``nl`` with ``support_count`` set).
-
-    Every pair term of the rates carries ∂W/∂r at h_a or h_b, which vanishes outside
-    the support, so sums over these rows equal the sums over ``nl.idx`` bit for bit
-    (only exact zeros are left out) while the pair loops visit K_s instead of K slots
-    (3D close-packed slab, skin 0.15: 73 instead of 110).  The density solve does not use
-    them (h moves during the solve; compacting for it cost as much as it saved).  A row
-    with more than K_s such entries is truncated and flagged through ``nl.overflow``
-    (reallocate outside jit).
-    One pass over the K slots (a scatter per slot); with K_s = K the rows are returned
-    as they are.  Positions and h enter through stop_gradient (integer data)."""
-    Ks = nl.support_capacity
-    if Ks >= nl.capacity:
-        return nl.idx, nl
-    x, h = jax.lax.stop_gradient(x), jax.lax.stop_gradient(h)
-    n = x.shape[0]
-
-    def body(c, nb, h_a):
-        out, cnt = c
-        inside = nb.valid & (nb.r < kernel_radius * jnp.maximum(h_a, gather(h, nb.j)))
-        out = out.at[jnp.where(inside, cnt, Ks), jnp.arange(h_a.shape[0])].set(nb.j, mode="drop")
-        return out, cnt + inside.astype(jnp.int32)
-
-    # slot-major (K_s, N) while scattering: a slot's writes are then near each other
-    init = (jnp.full((Ks, n), n, nl.idx.dtype), jnp.zeros(n, jnp.int32))
-    idx_t, count = blocked_neighbour_loop(x, nl.idx, box, body, init, h)
-    return idx_t.T, eqx.tree_at(lambda l: l.support_count, nl, count)
-
-
-def near_rows(nl: NeighbourList):
-    """The ordered rows of ``nl`` cut after their ``near_count`` entries of eq. (3): (idx
-    (N, K_s) padded with N, ``nl`` with ``support_count`` = ``near_count``).  They hold
-    every pair inside the kernel supports where ``near_usable`` is True (module
-    docstring), so the force pass over them gives the sums over ``support_rows`` bit for
-    bit (their other entries add exact zeros), without a pass over the K slots."""
-    Ks = nl.support_capacity
-    n = nl.idx.shape[0]
-    first = jnp.arange(Ks, dtype=nl.near_count.dtype)[None, :] < nl.near_count[:, None]
-    idx = jnp.where(first, nl.idx[:, :Ks], n)
-    return idx, eqx.tree_at(lambda l: l.support_count, nl, nl.near_count)
-
-
-def near_usable(h, nl: NeighbourList, near_margin: float, rebuilt):
-    """Traced bool: ``near_rows`` hold the support pairs at h: the list was just
-    ``rebuilt`` at the positions of the pass, its rows are ordered and fit K_s, and h is
-    nowhere above (1 + δ) h⁰ (``h_build``)."""
-    return (rebuilt & (jnp.max(nl.near_count) <= nl.support_capacity)
-            & jnp.all(h <= (1.0 + near_margin) * nl.h_build))
+        return idx, count, near, eqx.tree_at(lambda a: a.nbrs, aux, nbrs), fail
 
 
 def _choose_capacity(counts, margin, n):

@@ -10,7 +10,7 @@ autodiff); ``valid`` marks the real pairs for the terms that do not vanish at r 
 (kernel sums, maxima).  Physics modules express pair terms on these vectors; they
 never re-implement gathering, masking or periodic wrapping.
 
-The hot passes (forces, density, support compaction) use ``blocked_neighbour_loop``, the
+The hot passes (forces, density) use ``blocked_neighbour_loop``, the
 same slot loop over blocks of particles whose a-side values the body receives cut to the
 block, so that a block's intermediates stay in cache.
 
@@ -68,7 +68,7 @@ def gather(arr, j):
     return jnp.stack([a.at[j].get(mode="promise_in_bounds") for a in arr])
 
 
-def neighbour_loop(x, idx, box: Box, body, carry, *, slot_major=False):
+def neighbour_loop(x, idx, box: Box, body, carry, *, slot_major=False, length=None):
     """``carry = body(carry, nb)`` for each of the K neighbour slots of ``idx``.
 
     ``x`` is (N, d); inside the loop vectors are component-major (d, N).  ``idx`` is
@@ -83,11 +83,16 @@ def neighbour_loop(x, idx, box: Box, body, carry, *, slot_major=False):
     the 73 support slots used, the force pass 7.3 -> 4.0 µs per particle), and padding adds
     exact zeros, so skipping it changes no sum.  Under ``vmap`` with batched rows the
     cond becomes a select and every slot is visited, as without the test.
+
+    ``length``: (N,) or None.  Given, only the first ``length[a]`` entries of row a are
+    visited (the later ones are treated as padding) and the slots from max(length) on are
+    skipped without looking at them: the rows cut to a prefix that holds every pair the
+    body needs (``neighbours.support_prefix``).
     """
     idx_t = idx if slot_major else idx.T  # (K, N): each slot a contiguous vector
     n = idx_t.shape[1]
     x_t = x.T
-    return _slot_loop(x_t, x_t, idx_t, jnp.arange(n, dtype=idx.dtype), n, box, body, carry)
+    return _slot_loop(x_t, x_t, idx_t, jnp.arange(n, dtype=idx.dtype), n, box, body, carry, length)
 
 
 def _pair(x_t_a, x_t, col, a_index, n, box: Box):
@@ -109,13 +114,19 @@ def _pair(x_t_a, x_t, col, a_index, n, box: Box):
     return Neighbour(j=j, valid=valid, dx=dx, r=r, rhat=rhat)
 
 
-def _slot_loop(x_t_a, x_t, idx_t, a_index, n, box: Box, body, carry):
+def _slot_loop(x_t_a, x_t, idx_t, a_index, n, box: Box, body, carry, length=None):
     """``carry = body(carry, nb)`` over the slots of the slot-major rows ``idx_t`` of the
-    particles ``a_index``, skipping the slots that are padding in every one of them."""
-    used = jnp.any(idx_t < n, axis=1)     # (K,): the slots with at least one real pair
+    particles ``a_index``, skipping the slots that are padding in every one of them
+    (``length``: the rows' prefixes to visit, or None for the whole rows)."""
+    if length is None:
+        used = jnp.any(idx_t < n, axis=1)     # (K,): the slots with at least one real pair
+    else:
+        used = jnp.arange(idx_t.shape[0]) < jnp.max(length)
 
     def visit(k, c):
         col = jax.lax.dynamic_index_in_dim(idx_t, k, axis=0, keepdims=False)
+        if length is not None:
+            col = jnp.where(k < length, col, n)
         return body(c, _pair(x_t_a, x_t, col, a_index, n, box))
 
     def slot(k, c):
@@ -128,7 +139,8 @@ def _slot_loop(x_t_a, x_t, idx_t, a_index, n, box: Box, body, carry):
 BLOCK = 6000
 
 
-def blocked_neighbour_loop(x, idx, box: Box, body, carry, a_side, *, slot_major=False, block=None):
+def blocked_neighbour_loop(x, idx, box: Box, body, carry, a_side, *, slot_major=False, block=None,
+                           length=None):
     """``neighbour_loop`` over blocks of ``block`` particles: the slots of one block are all
     visited before the next block starts, so the block's accumulators and intermediates
     stay in cache (``neighbour_loop`` streams every (N,) intermediate through memory once
@@ -145,7 +157,8 @@ def blocked_neighbour_loop(x, idx, box: Box, body, carry, a_side, *, slot_major=
     (default ``BLOCK``; a power of two is slower, measured: cache-set aliasing of the
     block's arrays).  The sums are the same for any block size to rounding: a particle's
     slots are visited in the same order with the same operations (XLA's code for another
-    array length may round a last bit differently).
+    array length may round a last bit differently).  ``length``: as in ``neighbour_loop``,
+    the slots skipped from the longest prefix of each block on.
     """
     n = idx.shape[1] if slot_major else idx.shape[0]
     x_t = x.T
@@ -161,7 +174,7 @@ def blocked_neighbour_loop(x, idx, box: Box, body, carry, a_side, *, slot_major=
         # of the whole list (as fast, measured; 0.4 kB per particle less at 64³)
         rows = cut(idx, s) if slot_major else jax.lax.dynamic_slice_in_dim(idx, s, B, axis=0).T
         c = _slot_loop(cut(x_t, s), x_t, rows, a_index, n, box,
-                       lambda c, nb: body(c, nb, a), cut(carry, s))
+                       lambda c, nb: body(c, nb, a), cut(carry, s), None if length is None else cut(length, s))
         return jax.tree.map(lambda o, v: jax.lax.dynamic_update_slice_in_dim(o, v, s, axis=-1), out, c)
 
     return jax.lax.fori_loop(0, n_blocks, one, carry)

@@ -199,9 +199,9 @@ def _check_options(config: Config, tol, maxiter):
 
 @partial(jax.jit, static_argnames=("config",))
 def _project_state(state, params, nl, config, tol, maxiter, exact, reset_psi):
-    nl, idx, dens, stale, _ = integrate.locate(state.x, state.h, state.m, nl, config, params)
+    nl, _, dens, stale, _ = integrate.locate(state.x, state.h, state.m, nl, config, params)
     fluid = fluid_state(state.u, mhd.to_evolved(state.B, dens.rho, config.induction), dens, config, params)
-    new, info = _projected(eqx.tree_at(lambda s: s.h, state, dens.h), fluid, idx, params, config, tol,
+    new, info = _projected(eqx.tree_at(lambda s: s.h, state, dens.h), fluid, nl.idx, params, config, tol,
                            maxiter, exact, reset_psi)
     return new, info, dens.converged & ~stale & ~nl.overflow
 

@@ -149,10 +149,14 @@ def nonideal_diffusion_rates(u, m, x, nl_idx, fluid: Fluid, config: Config, para
 
 
 def compute_rates(v, u, alpha, alpha_B, psi, m, x, nl_idx, fluid: Fluid, config: Config,
-                  params: Params, potential=None) -> Rates:
+                  params: Params, potential=None, length=None) -> Rates:
     """All rates at one state; ``v``, ``u``, ``alpha``, ``alpha_B``, ``psi`` (= ψ/c_h) are
     the (predicted) values, the field is ``fluid.B``; ``potential`` is the (predicted)
-    ``State.potential`` when the field comes from potentials (then ``dwdt`` is its rate)."""
+    ``State.potential`` when the field comes from potentials (then ``dwdt`` is its rate).
+    ``length``: (N,) or None, the prefix of each row of ``nl_idx`` the force pass visits
+    (``NeighbourSearch.support_prefix``; every term of the pass vanishes outside the
+    kernel supports, so the prefixes that hold the supports give the sums over the
+    whole rows bit for bit); the other passes visit the whole rows."""
     d = config.ndim
     kernel = config.kernel_fn
     visc = config.viscosity != "none"
@@ -285,7 +289,7 @@ def compute_rates(v, u, alpha, alpha_B, psi, m, x, nl_idx, fluid: Fluid, config:
             a_side["E"] = E_t
         if config.induction == "vector_potential":
             a_side["A"] = A_t
-    c = blocked_neighbour_loop(x, nl_idx, config.box, body, init, a_side)
+    c = blocked_neighbour_loop(x, nl_idx, config.box, body, init, a_side, length=length)
 
     dvdt = c["dv"].T
     divv = hydro.velocity_divergence(c["divv"], rho_a, om_a)

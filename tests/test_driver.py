@@ -78,8 +78,8 @@ def test_neighbour_overflow_is_reallocated_and_nothing_is_lost(monkeypatch):
     search_allocate = integrate.NeighbourSearch.allocate
     reallocations = []
 
-    def counting_allocate(self, x, h, capacity=None, margin=1.3, support_capacity=None):
-        nl = search_allocate(self, x, h, capacity=capacity, margin=margin, support_capacity=support_capacity)
+    def counting_allocate(self, x, h, capacity=None, margin=1.3):
+        nl = search_allocate(self, x, h, capacity=capacity, margin=margin)
         reallocations.append(nl.capacity)
         return nl
 
@@ -94,8 +94,8 @@ def test_nonfinite_state_stops_with_last_good_state(tmp_path, monkeypatch):
     """Inject a NaN into du/dt of particle 7 once the flow has started (Σv² > 1)."""
     original = integrate.compute_rates
 
-    def poisoned(*args):
-        r = original(*args)
+    def poisoned(*args, **kwargs):
+        r = original(*args, **kwargs)
         v = args[0]
         nan = jnp.where(jnp.sum(v * v) > 1.0, jnp.nan, 0.0)
         return eqx.tree_at(lambda q: q.dudt, r, r.dudt.at[7].add(nan))
@@ -201,68 +201,35 @@ def test_run_does_not_depend_on_the_neighbour_skin():
     np.testing.assert_allclose(out[0][3], out[1][3], rtol=0, atol=1e-12)
 
 
-def test_rates_on_the_support_rows_equal_those_on_the_full_rows_bit_for_bit():
-    """Every pass after the density solve runs on the rows compacted to the kernel
-    supports (neighbours.support_rows); the pairs left out contribute exact zeros, so
-    the rates of 3D MHD with cleaning, resistivity and the Borve correction, and the
-    signal speed, are the same bits as on the full rows (skin pairs included)."""
-    from spmhd_jax.rates import compute_rates, fluid_state
-
-    scene = setups.make_scene("orszag-tang", ndim=3, nx=16, nz=6)
-    carry = integrate.prepare(scene)
-    config, params, s = scene.config, scene.params, carry.state
-    nl, idx, dens, _, _ = integrate.locate(s.x, s.h, s.m, carry.nl, config, params)
-    assert idx.shape[1] < nl.idx.shape[1] and config.cleaning and config.resistivity != "none"
-    fluid = fluid_state(s.u, s.B / dens.rho[:, None], dens, config, params)
-    args = (s.v, s.u, s.alpha, s.alpha_B, s.psi, s.m, s.x)
-    on_support = compute_rates(*args, idx, fluid, config, params)
-    on_full = compute_rates(*args, nl.idx, fluid, config, params)
-    for name in ("dvdt", "dudt", "dwdt", "dpsidt", "divv", "divB", "divB_sym", "vsig"):
-        np.testing.assert_array_equal(np.asarray(getattr(on_support, name)), np.asarray(getattr(on_full, name)), err_msg=name)
-
-
-def test_near_rows_after_a_rebuild_give_the_support_rows_sums_bit_for_bit(monkeypatch):
-    """Just after a rebuild the cell list's rows hold their near partners, eq. (3) of
-    neighbours, first; cut there (neighbours.near_rows) they replace the compacted rows
-    when h grew by at most h_margin.  The rates of 3D MHD with cleaning and resistivity
-    on them are the bits of the rates on support_rows; near_usable is False once h
-    exceeds (1 + h_margin) h_build anywhere, or without a rebuild; and five steps of the
-    integrator (rebuilding at most steps) give the state of a run with compaction forced at
-    every step, to rounding: the two programs differ (in the predicate), and XLA's code
-    for them may round a last bit differently (seen with the test suite's -O0 code
+def test_rates_on_the_support_prefixes_equal_those_on_the_full_rows_bit_for_bit(monkeypatch):
+    """The force pass visits each row's prefix of NeighbourSearch.support_prefix: just
+    after a rebuild its near entries, eq. (3) of neighbours (here 56 of the 80 entries).
+    The pairs left out lie outside the kernel supports and contribute exact zeros, so the
+    rates of 3D MHD with cleaning, resistivity and the Borve correction, and the signal
+    speed, are the same bits as on the full rows (skin pairs included).  Five steps of
+    the integrator (rebuilding at most steps, the near prefixes used at least 3 times)
+    give the state of a run on full rows to rounding: the two programs differ, and XLA's
+    code for them may round a last bit differently (seen with the test suite's -O0 code
     generation: 4e-16 relative; bit for bit at the default -O3)."""
     from spmhd_jax import neighbours
-    from spmhd_jax.density import solve_density
     from spmhd_jax.rates import compute_rates, fluid_state
 
     scene = setups.make_scene("orszag-tang", ndim=3, nx=16, nz=6)
     carry = integrate.prepare(scene)
     config, params, s = scene.config, scene.params, carry.state
     search = integrate.neighbour_search(config)
-    nl = jax.jit(search.build)(s.x, s.h, carry.nl)
     assert search.near_margin == config.h_margin > 0
-    dens = solve_density(s.h, s.m, params.hfact, s.x, nl.idx, config.box, config.kernel_fn, config.ndim,
-                         config.h_tol, config.h_max_iter)
-    h = dens.h
-    assert bool(neighbours.near_usable(h, nl, search.near_margin, True))
-    assert not bool(neighbours.near_usable(h, nl, search.near_margin, False))
-    assert not bool(neighbours.near_usable(h.at[7].set(1.03 * nl.h_build[7]), nl, search.near_margin, True))
-    near_idx, nl_near = neighbours.near_rows(nl)
-    sup_idx, nl_sup = search.support_rows(s.x, h, nl)
-    assert near_idx.shape == sup_idx.shape
-    def pairs(idx):
-        m = np.zeros((s.n, s.n + 1), bool)
-        m[np.repeat(np.arange(s.n), idx.shape[1]), np.asarray(idx).ravel()] = True
-        return m[:, :s.n]
-
-    assert np.all(pairs(near_idx) >= pairs(sup_idx))     # every support pair is near
-    np.testing.assert_array_equal(np.asarray(nl_near.support_count), np.sum(pairs(near_idx), axis=1))
+    nl = jax.jit(search.build)(s.x, s.h, carry.nl)
+    nl, length, dens, _, _ = integrate.locate(s.x, s.h, s.m, nl, config, params)
+    np.testing.assert_array_equal(np.asarray(length), np.asarray(nl.near_count))
+    assert float(jnp.sum(length)) <= 0.7 * float(jnp.sum(nl.count))
+    assert config.cleaning and config.resistivity != "none"
     fluid = fluid_state(s.u, s.B / dens.rho[:, None], dens, config, params)
-    args = (s.v, s.u, s.alpha, s.alpha_B, s.psi, s.m, s.x)
-    on_near = compute_rates(*args, near_idx, fluid, config, params)
-    on_support = compute_rates(*args, sup_idx, fluid, config, params)
+    args = (s.v, s.u, s.alpha, s.alpha_B, s.psi, s.m, s.x, nl.idx, fluid, config, params)
+    on_prefix = compute_rates(*args, length=length)
+    on_full = compute_rates(*args)
     for name in ("dvdt", "dudt", "dwdt", "dpsidt", "divv", "divB", "divB_sym", "vsig"):
-        np.testing.assert_array_equal(np.asarray(getattr(on_near, name)), np.asarray(getattr(on_support, name)),
+        np.testing.assert_array_equal(np.asarray(getattr(on_prefix, name)), np.asarray(getattr(on_full, name)),
                                       err_msg=name)
 
     def five_steps():
@@ -271,25 +238,26 @@ def test_near_rows_after_a_rebuild_give_the_support_rows_sums_bit_for_bit(monkey
         assert int(c.status.code) == 0 and int(c.n_builds) >= 3
         return [np.asarray(a) for a in (c.state.x, c.state.v, c.state.u, c.state.B, c.state.psi, c.state.h)]
 
+    original = neighbours.NeighbourSearch.support_prefix
     used = []
 
-    def spy(*args):   # records the steps that use the near rows
-        ok = neighbours.near_usable(*args)
-        jax.debug.callback(lambda v: used.append(bool(v)), ok)
-        return ok
+    def spy(self, x, h, nl):   # records the steps that visit the near prefixes only
+        length = original(self, x, h, nl)
+        jax.debug.callback(lambda v: used.append(bool(v)), jnp.all(length == nl.near_count))
+        return length
 
-    monkeypatch.setattr(integrate, "near_usable", spy)
-    with_near = five_steps()
+    monkeypatch.setattr(neighbours.NeighbourSearch, "support_prefix", spy)
+    on_prefixes = five_steps()
     assert sum(used) >= 3, used
-    # a traced False: the same program, the compaction branch taken at every step
-    monkeypatch.setattr(integrate, "near_usable", lambda h, *a: jnp.any(h < 0))
-    compacted = five_steps()
-    for a, b, name in zip(with_near, compacted, ("x", "v", "u", "B", "psi", "h")):
+    monkeypatch.setattr(neighbours.NeighbourSearch, "support_prefix",
+                        lambda self, x, h, nl: jnp.minimum(nl.count, nl.capacity))
+    on_rows = five_steps()
+    for a, b, name in zip(on_prefixes, on_rows, ("x", "v", "u", "B", "psi", "h")):
         np.testing.assert_allclose(b, a, rtol=1e-12, atol=1e-12 * float(np.max(np.abs(a))), err_msg=name)
 
 
 def test_blocked_pair_loops_give_the_same_bits_and_gradients(monkeypatch):
-    """The force, density and support passes visit the particles in blocks
+    """The force and density passes visit the particles in blocks
     (operators.blocked_neighbour_loop; one block below operators.BLOCK particles).  With
     blocks of 500 (three and a shifted last one overlapping its neighbour) three steps of
     3D MHD with cleaning and resistivity give the one-block state to rounding (1e-12
@@ -323,29 +291,6 @@ def test_blocked_pair_loops_give_the_same_bits_and_gradients(monkeypatch):
     for a, b, name in zip(one, blocked, ("x", "v", "u", "B", "psi", "h", "E_mag", "dE/dalpha_B")):
         np.testing.assert_allclose(b, a, rtol=1e-12, atol=1e-12 * float(np.max(np.abs(a))), err_msg=name)
     assert float(one[7]) != 0.0
-
-
-def test_support_overflow_is_reallocated_and_nothing_is_lost(monkeypatch):
-    """A first list whose kernel-support capacity equals the largest current count
-    overflows as the particles move; the step is not taken, the driver reallocates
-    (a larger K_s) and continues: the run equals one with ample capacity."""
-    scene = periodic_box_scene(ndim=3, n_per_axis=8, v_rms=0.3, perturbation=0.1)
-    reference = integrate.run(scene, 0.05, chunk_steps=100)
-    original = integrate.NeighbourSearch.allocate
-    support_capacities = []
-
-    def tight_first(self, x, h, capacity=None, margin=1.3, support_capacity=None):
-        if not support_capacities:
-            support_capacity = int(np.max(np.asarray(original(self, x, h).support_count)))
-        nl = original(self, x, h, capacity=capacity, margin=margin, support_capacity=support_capacity)
-        support_capacities.append(nl.support_capacity)
-        return nl
-
-    monkeypatch.setattr(integrate.NeighbourSearch, "allocate", tight_first)
-    result = integrate.run(scene, 0.05, chunk_steps=100)
-    assert len(support_capacities) >= 2 and support_capacities[-1] > support_capacities[0]
-    np.testing.assert_allclose(np.asarray(result.state.x), np.asarray(reference.state.x), rtol=0, atol=1e-12)
-    np.testing.assert_allclose(np.asarray(result.state.u), np.asarray(reference.state.u), rtol=1e-12)
 
 
 def test_density_guess_from_the_continuity_equation():

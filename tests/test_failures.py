@@ -37,8 +37,8 @@ def test_negative_internal_energy_stops_the_run(monkeypatch):
     negative within the step; the step is refused and the particle named."""
     original = integrate.compute_rates
 
-    def cooling(*args):
-        r = original(*args)
+    def cooling(*args, **kwargs):
+        r = original(*args, **kwargs)
         v = args[0]
         kick = jnp.where(jnp.sum(v * v) > 1.0, -1e6, 0.0)
         return eqx.tree_at(lambda q: q.dudt, r, r.dudt.at[11].add(kick))

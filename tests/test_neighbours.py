@@ -373,7 +373,7 @@ def test_update_in_scan_matches_fresh_lists():
     assert 1 <= int(nb) < 12
     for t in range(12):
         inter = brute_force(np.asarray(xs[t]), h, box, R_KERNEL)
-        listed = as_matrix(NeighbourList(idxs[t], nl.count, nl.x_build, nl.h_build, nl.support_count, nl.support_capacity))
+        listed = as_matrix(NeighbourList(idxs[t], nl.count, nl.x_build, nl.h_build, nl.near_count))
         assert not np.any(inter & ~listed)
 
 
@@ -505,8 +505,7 @@ def test_cell_list_rows_are_the_exact_pairs(ndim, kind, cells, images):
     ref = brute_force(x, h, box, factor)
     assert ref.sum(1).max() > 0
     nl = NeighbourList(idx=jnp.asarray(idx), count=jnp.asarray(count), x_build=jnp.asarray(x),
-                       h_build=jnp.asarray(h), support_count=jnp.asarray(count),
-                       support_capacity=idx.shape[1], aux=None)
+                       h_build=jnp.asarray(h), near_count=jnp.asarray(near))
     np.testing.assert_array_equal(as_matrix(nl), ref)
     np.testing.assert_array_equal(count, ref.sum(1))
     # eq. (3): the near partners first, then the others
@@ -516,7 +515,7 @@ def test_cell_list_rows_are_the_exact_pairs(ndim, kind, cells, images):
     first = np.arange(idx.shape[1])[None, :] < near[:, None]
     np.testing.assert_array_equal(as_matrix(NeighbourList(
         idx=jnp.asarray(np.where(first, idx, n)), count=jnp.asarray(near), x_build=jnp.asarray(x),
-        h_build=jnp.asarray(h), support_count=jnp.asarray(near), support_capacity=idx.shape[1], aux=None)),
+        h_build=jnp.asarray(h), near_count=jnp.asarray(near))),
         ref_near)
 
 
@@ -592,31 +591,59 @@ def test_parallel_slab_search_falls_back_for_thin_boxes_and_few_particles():
         np.testing.assert_array_equal(a[1], b[1])
 
 
-@pytest.mark.parametrize("ndim,kind", [(3, "periodic"), (2, "mixed")])
-def test_support_rows_keep_exactly_the_pairs_inside_the_kernel_supports(ndim, kind):
-    """support_rows: each row holds exactly the pairs with |r| < R max(h_a, h_b), in
-    their order in nl.idx; allocate's support counts are the brute-force ones; with a
-    support capacity below the largest count the rows are truncated and nl.overflow
-    says so (excess = count - K_s)."""
+def _prefix_pairs(idx, length):
+    """(N, N) bool of the entries in the first ``length[a]`` slots of each row a."""
+    idx, length = np.asarray(idx), np.asarray(length)
+    n = idx.shape[0]
+    cut = np.where(np.arange(idx.shape[1])[None, :] < length[:, None], idx, n)
+    m = np.zeros((n, n + 1), bool)
+    m[np.repeat(np.arange(n), idx.shape[1]), cut.ravel()] = True
+    return m[:, :n]
+
+
+@pytest.mark.parametrize("backend,ndim,kind,scene", [
+    ("native", 3, "periodic", "lattice"),    # the cell list
+    ("native", 2, "mixed", "contrast"),      # the k-d tree (max h > 2 min h)
+    ("jaxmd", 2, "mixed", "contrast"),
+])
+def test_rows_put_the_near_entries_first_and_support_prefix_holds_the_supports(backend, ndim, kind, scene):
+    """Every backend orders its rows: the entries of eq. (3) (|r| < R (1 + δ) max(h⁰_a, h⁰_b),
+    brute force) first, near_count of them, then the rest of eq. (1).  support_prefix is
+    near_count while (4) R (1 + δ) h⁰ − R h ≥ 2 d_max holds, and then holds every pair
+    inside the supports at the current (x, h) (brute force): at the build, with h grown
+    by δ/2 and particles moved by a quarter of what (4) allows then; it is the whole row
+    (min(count, K)) once h grows past (1 + δ) h⁰ anywhere or the particles move too far."""
     box = box_of(ndim, kind)
-    search = NeighbourSearch(box, R_KERNEL, SKIN)
-    x, h = contrast_scene(ndim, box, seed=5)
+    delta = 0.05
+    search = NeighbourSearch(box, R_KERNEL, SKIN, backend, near_margin=delta)
+    if scene == "lattice":
+        x, h = lattice_3d(12, jitter=0.05)
+    else:
+        x, h = contrast_scene(ndim, box, seed=5)
+    from spmhd_jax import cell_list
+    assert cell_list.applies(x, h, box, search.search_factor) == (scene == "lattice")
     nl = search.allocate(x, h)
-    inside = brute_force(x, h, box, R_KERNEL)
-    counts = inside.sum(axis=1)
-    np.testing.assert_array_equal(np.asarray(nl.support_count), counts)
-    assert nl.support_capacity == min(int(np.ceil(1.3 * counts.max())), nl.capacity) < nl.capacity
-    idx, nl_s = jax.jit(search.support_rows)(jnp.asarray(x), jnp.asarray(h), nl)
-    idx, full = np.asarray(idx), np.asarray(nl.idx)
-    n = len(h)
-    for a in range(n):
-        want = [b for b in full[a] if b < n and inside[a, b]]
-        assert list(idx[a, :len(want)]) == want and np.all(idx[a, len(want):] == n)
-    np.testing.assert_array_equal(np.asarray(nl_s.support_count), counts)
-    assert not bool(nl_s.overflow)
-    tight = search.allocate(x, h, support_capacity=int(counts.max()) - 1)
-    _, nl_t = search.support_rows(jnp.asarray(x), jnp.asarray(h), tight)
-    assert bool(nl_t.overflow) and int(jnp.max(nl_t.excess)) == 1
+    near_ref = brute_force(x, h, box, search.near_factor)
+    np.testing.assert_array_equal(np.asarray(nl.near_count), near_ref.sum(1))
+    assert 0 < near_ref.sum() < np.asarray(nl.count).sum()
+    np.testing.assert_array_equal(_prefix_pairs(nl.idx, nl.near_count), near_ref)   # near entries first
+    nl = jax.jit(search.build)(jnp.asarray(x), jnp.asarray(h), nl)                   # and inside jit
+    np.testing.assert_array_equal(_prefix_pairs(nl.idx, nl.near_count), near_ref)
+    prefix = jax.jit(search.support_prefix)
+    full = np.minimum(np.asarray(nl.count), nl.capacity)
+    rng = np.random.default_rng(1)
+    h1 = h * (1 + 0.5 * delta)
+    dist = 0.25 * float(np.min(R_KERNEL * (1 + delta) * h - R_KERNEL * h1)) / 2.0
+    for xt, ht in ((x, h), (x, h1), (move(x, box, dist, rng), h1)):
+        length = prefix(jnp.asarray(xt), jnp.asarray(ht), nl)
+        np.testing.assert_array_equal(np.asarray(length), np.asarray(nl.near_count))
+        inside = brute_force(xt, ht, box, R_KERNEL)
+        assert not np.any(inside & ~_prefix_pairs(nl.idx, length))
+    too_far = 1.01 * float(np.min(R_KERNEL * (1 + delta) * h - R_KERNEL * h)) / 2.0
+    for xt, ht in ((x, h.copy()), (move(x, box, too_far, rng), h)):
+        if xt is x:
+            ht[7] = (1 + 1.01 * delta) * h[7]
+        np.testing.assert_array_equal(np.asarray(prefix(jnp.asarray(xt), jnp.asarray(ht), nl)), full)
 
 
 def test_neighbour_loop_skips_the_slots_that_are_padding_in_every_row():
