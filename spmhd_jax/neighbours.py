@@ -249,8 +249,10 @@ def _pair_distance_squared(x, pi, pj, box: Box):
     return d2
 
 
-def _native_pairs(x, h, box: Box, factor):
-    """All unordered pairs (i, j) with |r_ij| < factor · max(h_i, h_j), each once."""
+def _native_pairs(x, h, box: Box, factor, near_factor):
+    """All unordered pairs (i, j) with |r_ij| < factor · max(h_i, h_j), each once, and
+    for each whether it is outside eq. (3), |r_ij| ≥ near_factor · max(h_i, h_j):
+    (pi, pj, far)."""
     from scipy.spatial import cKDTree
 
     n = x.shape[0]
@@ -300,16 +302,19 @@ def _native_pairs(x, h, box: Box, factor):
     # exact filter on the untouched positions, in blocks of pairs so that its float64
     # temporaries stay small (the host search's peak memory is the pair arrays)
     keep = np.empty(pi.size, bool)
+    far = np.empty(pi.size, bool)
     for b0 in range(0, pi.size, _FILTER_BLOCK):
         bi = pi[b0:b0 + _FILTER_BLOCK].astype(np.intp)   # numpy gathers with intp
         bj = pj[b0:b0 + _FILTER_BLOCK].astype(np.intp)
         d2 = _pair_distance_squared(x, bi, bj, box)
         if hmax == hmin:   # uniform h: the same radius for every pair (bitwise)
-            rm = factor * hmax
+            hm = hmax
         else:
-            rm = factor * np.maximum(h[bi], h[bj])
+            hm = np.maximum(h[bi], h[bj])
+        rm, rn = factor * hm, near_factor * hm
         keep[b0:b0 + _FILTER_BLOCK] = d2 < rm * rm
-    return pi[keep], pj[keep]
+        far[b0:b0 + _FILTER_BLOCK] = d2 >= rn * rn
+    return pi[keep], pj[keep], far[keep]
 
 
 try:  # C++ counting sort (O(nnz + N)); private but long-standing scipy API
@@ -337,17 +342,22 @@ def _group_rows(rows, cols, n):
     return indptr, cols[order]
 
 
-def _pad_rows(pi, pj, n, K):
-    """Symmetric padded rows (n, K) and true counts (n,) from unordered pairs."""
-    return _fill_rows(np.concatenate([pi, pj]), np.concatenate([pj, pi]), n, K, n)
+def _pad_rows(pi, pj, far, n, K):
+    """Symmetric padded rows (n, K), true counts and near counts (n,) from unordered
+    pairs (``_fill_rows``)."""
+    return _fill_rows(np.concatenate([pi, pj]), np.concatenate([pj, pi]), np.concatenate([far, far]), n, K, n)
 
 
-def _fill_rows(rows, cols, n_rows, K, pad):
-    """Padded rows (n_rows, K) and counts (n_rows,) of the directed entries (rows[e],
-    cols[e]), each row's entries in input order (the first K kept), padded with ``pad``;
-    rows filled in blocks, so that the index temporaries stay small."""
-    indptr, grouped = _group_rows(rows, cols, n_rows)
-    del rows, cols
+def _fill_rows(rows, cols, far, n_rows, K, pad):
+    """Padded rows (n_rows, K), counts and near counts (n_rows,) of the directed entries
+    (rows[e], cols[e]): each row's entries with ``far[e]`` False first, then the others,
+    each group in input order (the first K kept), padded with ``pad``; rows filled in
+    blocks, so that the index temporaries stay small.  One counting sort by the key
+    2 row + far does both the grouping and the near-first order."""
+    indptr2, grouped = _group_rows(2 * rows.astype(np.int64) + far, cols, 2 * n_rows)
+    del rows, cols, far
+    indptr = indptr2[::2]
+    near = (indptr2[1::2] - indptr2[:-1:2]).astype(np.int32)
     count = np.diff(indptr).astype(np.int32)
     idx = np.full((n_rows, K), pad, dtype=np.int32)
     for a0 in range(0, n_rows, _FILL_BLOCK):
@@ -359,7 +369,7 @@ def _fill_rows(rows, cols, n_rows, K, pad):
         row = np.repeat(np.arange(a0, a1), c)
         ok = rank < K
         idx[row[ok], rank[ok]] = grouped[e0:e1][ok]
-    return idx, count
+    return idx, count, near
 
 
 def _search_threads() -> int:
@@ -407,8 +417,9 @@ def _slab_count(x, box: Box, width, n_threads):
     return min(n_threads, int(extent / (4.0 * width)), x.shape[0] // _MIN_SLAB_PARTICLES)
 
 
-def _native_rows_parallel(x, h, box: Box, factor, K, n_threads):
-    """Padded rows (N, K) and counts of the pairs of ``_native_pairs``, searched and
+def _native_rows_parallel(x, h, box: Box, factor, K, n_threads, near_factor):
+    """Padded rows (N, K), counts and near counts of the pairs of ``_native_pairs``
+    (``_fill_rows``: the entries of eq. (3) first), searched and
     filled in ``n_threads`` slabs in parallel threads (the k-d tree queries and numpy's
     large array operations release the GIL).  Slab k searches its particles plus a halo
     of width factor·max(h) (every partner of its particles is there: a pair has
@@ -420,59 +431,37 @@ def _native_rows_parallel(x, h, box: Box, factor, K, n_threads):
     width = factor * float(h.max()) * (1 + 1e-6)
     n_slabs = _slab_count(x, box, width, n_threads)
     if n_slabs < 2:
-        return _pad_rows(*_native_pairs(x, h, box, factor), n, K)
+        return _pad_rows(*_native_pairs(x, h, box, factor, near_factor), n, K)
     members = _slabs(x, box, width, n_slabs)
     idt = _index_dtype(n)
     idx = np.empty((n, K), np.int32)
     count = np.empty(n, np.int32)
+    near = np.empty(n, np.int32)
 
     def fill(k):
         own, halo = members[k]
         sub = np.concatenate([own, halo]).astype(idt)
-        pi, pj = _native_pairs(x[sub], h[sub], box, factor)
-        rows, cols = np.concatenate([pi, pj]), np.concatenate([pj, pi])
+        pi, pj, far = _native_pairs(x[sub], h[sub], box, factor, near_factor)
+        rows, cols, far = np.concatenate([pi, pj]), np.concatenate([pj, pi]), np.concatenate([far, far])
         del pi, pj
         mine = rows < len(own)       # sub starts with the slab's own particles
-        idx[own], count[own] = _fill_rows(rows[mine], sub[cols[mine]], len(own), K, n)
+        idx[own], count[own], near[own] = _fill_rows(rows[mine], sub[cols[mine]], far[mine], len(own), K, n)
 
     with ThreadPoolExecutor(n_slabs) as pool:
         list(pool.map(fill, range(n_slabs)))
-    return idx, count
+    return idx, count, near
 
 
 def _host_rows(x, h, box: Box, factor, K, near_factor):
     """Padded rows (N, K), counts of eq. (1) and near counts of eq. (3) (``near_factor``
     = R (1 + δ)), near entries first, on the host (x, h float64): the cell list
-    (``cell_list``) where ``cell_list.applies``, else the threaded k-d tree, its rows
-    ordered afterwards (``_near_first``).  ``K = 0`` gives the counts alone."""
+    (``cell_list``) where ``cell_list.applies``, else the threaded k-d tree.  ``K = 0``
+    gives the counts alone."""
     from . import cell_list   # numba is imported by the native search only
 
     if cell_list.applies(x, h, box, factor):
         return cell_list.rows(x, h, box, factor, K, _search_threads(), near_factor)
-    idx, count = _native_rows_parallel(x, h, box, factor, K, _search_threads())
-    return idx, count, _near_first(x, h, idx, box, near_factor)
-
-
-def _near_first(x, h, idx, box: Box, near_factor):
-    """Host, in place: each row of ``idx`` (padded with N) reordered so that its entries
-    of eq. (3), |r_ab| < near_factor max(h_a, h_b), come first (stable: the others keep
-    their order after them); returns their counts.  In blocks of rows, so that the
-    float64 temporaries stay small."""
-    n, K = idx.shape
-    near = np.zeros(n, np.int32)
-    for a0 in range(0, n, _FILL_BLOCK):
-        rows = idx[a0:a0 + _FILL_BLOCK]
-        a = np.arange(a0, a0 + len(rows), dtype=np.intp)[:, None]
-        listed = rows < n
-        b = np.where(listed, rows, a).astype(np.intp)
-        a = np.broadcast_to(a, b.shape)
-        d2 = _pair_distance_squared(x, a.ravel(), b.ravel(), box).reshape(b.shape)
-        rm = near_factor * np.maximum(h[a], h[b])
-        first = listed & (d2 < rm * rm)
-        order = np.argsort(~first, axis=1, kind="stable")
-        idx[a0:a0 + len(rows)] = np.take_along_axis(rows, order, axis=1)
-        near[a0:a0 + len(rows)] = np.count_nonzero(first, axis=1)
-    return near
+    return _native_rows_parallel(x, h, box, factor, K, _search_threads(), near_factor)
 
 
 def _host_native(x, h, *, box: Box, factor: float, K: int, near_factor: float):

@@ -412,15 +412,20 @@ def test_row_assembly_fallback_matches_counting_sort(monkeypatch):
     n = 70_000
     pi = rng.integers(0, n, 200_000).astype(np.int32)
     pj = rng.integers(0, n, 200_000).astype(np.int32)
+    far = rng.random(200_000) < 0.4
     for K in (40, 3):
-        a_idx, a_cnt = nbm._pad_rows(pi, pj, n, K)
+        a_idx, a_cnt, a_near = nbm._pad_rows(pi, pj, far, n, K)
         with monkeypatch.context() as m:
             m.setattr(nbm, "_coo_tocsr", None)
-            b_idx, b_cnt = nbm._pad_rows(pi, pj, n, K)
+            b_idx, b_cnt, b_near = nbm._pad_rows(pi, pj, far, n, K)
         expect = np.bincount(np.concatenate([pi, pj]), minlength=n)
         np.testing.assert_array_equal(a_cnt, expect)
         np.testing.assert_array_equal(b_cnt, expect)
-        # stable grouping: both keep the first K entries of each row in input order
+        np.testing.assert_array_equal(a_near, np.bincount(np.concatenate([pi, pj])[~np.concatenate([far, far])],
+                                                          minlength=n))
+        np.testing.assert_array_equal(b_near, a_near)
+        # stable grouping: both keep the first K entries of each row in input order,
+        # the near ones first
         np.testing.assert_array_equal(a_idx, b_idx)
 
 
@@ -439,17 +444,30 @@ def test_parallel_row_fill_gives_the_one_tree_rows(kind):
     x = np.asarray(box.lo) + rng.random((n, 3)) * np.asarray(box.size)
     h = 0.008 * (1.0 + 2.0 * rng.random(n))
     factor = R_KERNEL * (1 + SKIN)
-    pi, pj = nbm._native_pairs(x, h, box, factor)
+    near_factor = R_KERNEL * 1.05
+    pi, pj, far = nbm._native_pairs(x, h, box, factor, near_factor)
     counts = np.bincount(np.concatenate([pi, pj]), minlength=n)
     K = int(counts.max())
-    ref, ref_count = nbm._pad_rows(pi, pj, n, K)
+    ref, ref_count, ref_near = nbm._pad_rows(pi, pj, far, n, K)
+    # eq. (3)'s pairs (the search at the near radius) counted, and found first in each row
+    qi, qj, _ = nbm._native_pairs(x, h, box, near_factor, near_factor)
+    np.testing.assert_array_equal(ref_near, np.bincount(np.concatenate([qi, qj]), minlength=n))
+    first = np.arange(K)[None, :] < ref_near[:, None]
+    a = np.broadcast_to(np.arange(n)[:, None], ref.shape)
+    listed = ref < n
+    b = np.where(listed, ref, a)
+    d2 = nbm._pair_distance_squared(x, a.ravel(), b.ravel(), box).reshape(ref.shape)
+    rn = near_factor * np.maximum(h[a], h[b])
+    np.testing.assert_array_equal(listed & (d2 < rn * rn), first)
     for threads in (2, 3, 4):
         assert nbm._slab_count(x, box, factor * h.max() * (1 + 1e-6), threads) == threads
-        idx, count = nbm._native_rows_parallel(x, h, box, factor, K, threads)
+        idx, count, near = nbm._native_rows_parallel(x, h, box, factor, K, threads, near_factor)
         np.testing.assert_array_equal(count, ref_count)
+        np.testing.assert_array_equal(near, ref_near)
+        np.testing.assert_array_equal(np.sort(np.where(first, idx, -1), axis=1), np.sort(np.where(first, ref, -1), axis=1))
         np.testing.assert_array_equal(np.sort(idx, axis=1), np.sort(ref, axis=1))
     K_small = int(np.median(counts))
-    idx, count = nbm._native_rows_parallel(x, h, box, factor, K_small, 2)
+    idx, count, _ = nbm._native_rows_parallel(x, h, box, factor, K_small, 2, near_factor)
     np.testing.assert_array_equal(count, ref_count)
     full = np.where(ref < n, ref, -1)
     for a in rng.choice(np.flatnonzero(counts > K_small), 50, replace=False):
@@ -530,7 +548,8 @@ def test_cell_list_matches_the_tree_truncates_and_does_not_depend_on_threads():
     x, h = lattice_3d(24, jitter=0.05)
     idx, count, near, factor = _cell_list_rows(x, h, box)
     K = idx.shape[1]
-    t_idx, t_count = nbm._native_rows_parallel(x, h, box, factor, K, 2)
+    t_idx, t_count, t_near = nbm._native_rows_parallel(x, h, box, factor, K, 2, NEAR)
+    np.testing.assert_array_equal(t_near, near)
     np.testing.assert_array_equal(count, t_count)
     np.testing.assert_array_equal(np.sort(idx, 1), np.sort(t_idx, 1))
     one, one_count, one_near, _ = _cell_list_rows(x, h, box, K, threads=1)
@@ -585,10 +604,10 @@ def test_parallel_slab_search_falls_back_for_thin_boxes_and_few_particles():
     for n, h0 in ((3000, 0.05), (10_000, 0.11)):
         x = rng.random((n, 3))
         h = np.full(n, h0)
-        a = nbm._pad_rows(*nbm._native_pairs(x, h, box, 2.3), n, 64)
-        b = nbm._native_rows_parallel(x, h, box, 2.3, 64, 4)
-        np.testing.assert_array_equal(a[0], b[0])
-        np.testing.assert_array_equal(a[1], b[1])
+        a = nbm._pad_rows(*nbm._native_pairs(x, h, box, 2.3, 2.1), n, 64)
+        b = nbm._native_rows_parallel(x, h, box, 2.3, 64, 4, 2.1)
+        for u, v in zip(a, b):
+            np.testing.assert_array_equal(u, v)
 
 
 def _prefix_pairs(idx, length):
