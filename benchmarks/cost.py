@@ -100,7 +100,7 @@ def measure(kind: str, n: int, layers: int, lattice: str, steps: int, dtype: str
     base_kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     t_end = jnp.asarray(1e9, carry.state.x.dtype)
     t0 = time.perf_counter()
-    compiled = integrate.advance_in_place.lower(carry, params, t_end, 0.0, config, steps).compile()
+    compiled = integrate._compiled(integrate.advance_in_place, carry, params, t_end, 0.0, config, steps)
     compile_s = time.perf_counter() - t0
     # the lattice's neighbour counts grow once it moves: an overflowing list is reallocated
     # at the last good state (integrate.reallocated, as integrate.run does between chunks)
@@ -108,7 +108,7 @@ def measure(kind: str, n: int, layers: int, lattice: str, steps: int, dtype: str
     # chunk runs through
     def reallocated(c):
         c = integrate.reallocated(c, config)
-        return c, integrate.advance_in_place.lower(c, params, t_end, 0.0, config, steps).compile()
+        return c, integrate._compiled(integrate.advance_in_place, c, params, t_end, 0.0, config, steps)
 
     out = None
     for _ in range(6):

@@ -219,12 +219,13 @@ def _fill(xs, hs, order, cell_start, ncell, runs0, runs1, runs2, shifts0, shifts
                 near_count[a] = nn
 
 
-def rows(x, h, box: Box, factor, K, n_threads, near_factor):
+def rows(x, h, box: Box, factor, K, n_threads, near_factor, out=None):
     """Padded rows (N, K) int32, true counts (N,) int32 of eq. (1) and near counts (N,)
     int32, searched with the cell list in ``n_threads`` threads (x float64 (N, ndim), h
     float64 (N,)).  The near partners, |r_ab| < ``near_factor`` max(h_a, h_b), come first
     in each row (``near_count`` of them, counted over all partners also where a row is
-    truncated)."""
+    truncated).  ``out``: the three arrays to fill instead of new ones (the output
+    buffers of a ``buffer_callback``), returned."""
     n, d = x.shape
     ncell, cell = _grid(x, h, box, factor)
     order = np.argsort(cell, kind="stable")
@@ -244,9 +245,9 @@ def rows(x, h, box: Box, factor, K, n_threads, near_factor):
         ncell[k] < 2 * CELLS_PER_RADIUS + 2
         or not np.all((x[:, k] >= box.lo[k]) & (x[:, k] < box.lo[k] + box.size[k])))
         for k in range(3)])
-    idx = np.empty((n, K), np.int32)
-    count = np.empty(n, np.int32)
-    near_count = np.empty(n, np.int32)
+    if out is None:
+        out = np.empty((n, K), np.int32), np.empty(n, np.int32), np.empty(n, np.int32)
+    idx, count, near_count = out
     numba.set_num_threads(max(1, min(n_threads, numba.config.NUMBA_NUM_THREADS)))
     _fill(xs, h[order], order.astype(np.int64), cell_start, ncell, runs[0], runs[1], runs[2],
           shifts[0], shifts[1], shifts[2], each, size, float(factor), float(near_factor),

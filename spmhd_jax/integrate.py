@@ -385,6 +385,29 @@ def _distinct_buffers(carry: Carry) -> Carry:
     return jax.tree.map(own, carry)
 
 
+def _release_free_heap():
+    """Give the C heap's free pages back to the operating system (glibc's
+    ``malloc_trim(0)``; nothing where the C library has no such call).  Compiling a
+    step frees its memory but glibc keeps most of it mapped, and the run's large
+    buffers (mmapped) cannot reuse it: without this the 3D 64³ MHD box peaks 0.8 kB per
+    particle higher (measured)."""
+    import ctypes
+
+    try:
+        trim = ctypes.CDLL(None).malloc_trim
+    except (OSError, AttributeError):   # not glibc
+        return
+    trim(0)
+
+
+def _compiled(chunk, carry: Carry, params: Params, t_end, dt_min, config: Config, n_steps: int):
+    """``chunk`` (``advance`` or ``advance_in_place``) compiled for these arguments'
+    shapes and types, the compiler's freed heap then released (``_release_free_heap``)."""
+    program = chunk.lower(carry, params, t_end, dt_min, config, n_steps).compile()
+    _release_free_heap()
+    return program
+
+
 advance = jax.jit(_advance, static_argnames=("config", "n_steps"))
 # the same, writing the new carry into the buffers of the one given, which is then
 # unusable (``run``'s chunks: saves one carry, 0.8 kB per particle for 3D MHD)
@@ -511,13 +534,17 @@ def run(scene: Scene, t_end: float, *, chunk_steps: int = 50, max_steps: int = 1
         from tqdm.auto import tqdm
         bar = tqdm(total=t_end - float(scene.state.time), unit="t", unit_scale=False)
     n_particles = scene.state.n
+    programs = {}   # per row capacity K (a reallocation may change it)
     retries = 0
     for target in targets:
         while float(carry.state.time) < target:
             steps_before, tw = int(carry.n_steps), _time.perf_counter()
             if donate:
                 carry = _distinct_buffers(carry)
-            carry = chunk(carry, scene.params, target, dt_min, scene.config, chunk_steps)
+            K = carry.nl.capacity
+            if K not in programs:
+                programs[K] = _compiled(chunk, carry, scene.params, target, dt_min, scene.config, chunk_steps)
+            carry = programs[K](carry, scene.params, target, dt_min)
             code = int(carry.status.code)
             if code in (NEIGHBOUR_OVERFLOW, NEIGHBOUR_STALE) and retries < 3:
                 retries += 1

@@ -115,6 +115,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.experimental.buffer_callback import buffer_callback
 
 from .box import Box
 from .operators import blocked_neighbour_loop, gather
@@ -452,26 +453,37 @@ def _native_rows_parallel(x, h, box: Box, factor, K, n_threads, near_factor):
     return idx, count, near
 
 
-def _host_rows(x, h, box: Box, factor, K, near_factor):
+def _host_rows(x, h, box: Box, factor, K, near_factor, out=None):
     """Padded rows (N, K), counts of eq. (1) and near counts of eq. (3) (``near_factor``
     = R (1 + δ)), near entries first, on the host (x, h float64): the cell list
     (``cell_list``) where ``cell_list.applies``, else the threaded k-d tree.  ``K = 0``
-    gives the counts alone."""
+    gives the counts alone.  ``out``: three arrays to fill (and return) instead."""
     from . import cell_list   # numba is imported by the native search only
 
     if cell_list.applies(x, h, box, factor):
-        return cell_list.rows(x, h, box, factor, K, _search_threads(), near_factor)
-    return _native_rows_parallel(x, h, box, factor, K, _search_threads(), near_factor)
+        return cell_list.rows(x, h, box, factor, K, _search_threads(), near_factor, out)
+    found = _native_rows_parallel(x, h, box, factor, K, _search_threads(), near_factor)
+    if out is None:
+        return found
+    for o, f in zip(out, found):
+        o[...] = f
+    return out
 
 
-def _host_native(x, h, *, box: Box, factor: float, K: int, near_factor: float):
-    """pure_callback body: (idx (N, K) int32, count (N,) int32, near_count (N,) int32)."""
-    x = np.asarray(x, dtype=np.float64)
-    h = np.asarray(h, dtype=np.float64)
+def _host_native(ctx, out, x, h, *, box: Box, factor: float, K: int, near_factor: float):
+    """``buffer_callback`` body: fills ``out`` = (idx (N, K), count (N,), near_count (N,))
+    int32 in place, XLA's own output buffers (a ``pure_callback`` would return new arrays
+    that XLA then copies: one more (N, K) array at the peak, 0.4 kB per particle)."""
+    idx, count, near = (np.asarray(o) for o in out)
+    x = np.asarray(x).astype(np.float64, copy=False)
+    h = np.asarray(h).astype(np.float64, copy=False)
     n = x.shape[0]
     if not (np.all(np.isfinite(x)) and np.all(np.isfinite(h)) and np.all(h > 0)):
-        return np.full((n, K), n, np.int32), np.full((n,), K + 1, np.int32), np.full((n,), K + 1, np.int32)
-    return _host_rows(x, h, box, factor, K, near_factor)
+        idx[...] = n
+        count[...] = K + 1
+        near[...] = K + 1
+        return
+    _host_rows(x, h, box, factor, K, near_factor, (idx, count, near))
 
 
 # ----------------------------------------------------------------------------------
@@ -643,7 +655,7 @@ class NeighbourSearch:
                                near_factor=self.near_factor)
         shapes = (jax.ShapeDtypeStruct((n, K), jnp.int32), jax.ShapeDtypeStruct((n,), jnp.int32),
                   jax.ShapeDtypeStruct((n,), jnp.int32))
-        return jax.pure_callback(fn, shapes, x, h, vmap_method="sequential")
+        return buffer_callback(fn, shapes, vmap_method="sequential")(x, h)
 
     def _allocate_native(self, xn, hn, capacity, margin):
         """(idx, count, near_count, aux = None) of a first build on the host."""
