@@ -23,8 +23,8 @@ Each case runs in a fresh subprocess (so its peak memory is its own) and reports
   as ``integrate.run`` runs it, ``advance_in_place``),
 - neighbour-list rebuilds per step and the share of one step that one rebuild, the
   density/h solve and the rates take (each jitted alone, so the shares add up to about,
-  not exactly, 1 with rebuilds amortised); the rates on the row prefixes of the last
-  state (``NeighbourSearch.support_prefix``, whose mean length is reported),
+  not exactly, 1 with rebuilds amortised); the solve and the rates on the row prefixes
+  of the last state (``NeighbourSearch.support_prefix``, whose mean length is reported),
 - peak resident memory per particle (kB), total and above the footprint after import
   and set-up.
 
@@ -136,14 +136,16 @@ def measure(kind: str, n: int, layers: int, lattice: str, steps: int, dtype: str
     s, nl = out.state, out.nl
     search = integrate.neighbour_search(config)
     build = jax.jit(lambda x, h, nl: search.build(x, h, nl))
-    solve = jax.jit(lambda h, m, hf, x, idx: density.solve_density(
-        h, m, hf, x, idx, config.box, config.kernel_fn, 3, config.h_tol, config.h_max_iter))
-    dens = solve(s.h, s.m, params.hfact, s.x, nl.idx)
+    solve = jax.jit(lambda h, m, hf, x, idx, length: density.solve_density(
+        h, m, hf, x, idx, config.box, config.kernel_fn, 3, config.h_tol, config.h_max_iter, length=length))
+    prefix = jax.jit(search.support_prefix)
+    guess = prefix(s.x, s.h, nl)
+    dens = solve(s.h, s.m, params.hfact, s.x, nl.idx, guess)
     rates = jax.jit(lambda v, u, a, aB, psi, m, x, idx, w, d, length: compute_rates(
         v, u, a, aB, psi, m, x, idx, fluid_state(u, w, d, config, params), config, params, length=length))
     t_build = _timed(build, s.x, s.h, nl)
-    t_solve = _timed(solve, s.h, s.m, params.hfact, s.x, nl.idx)
-    length = jax.jit(search.support_prefix)(s.x, dens.h, nl)
+    t_solve = _timed(solve, s.h, s.m, params.hfact, s.x, nl.idx, guess)
+    length = prefix(s.x, dens.h, nl)
     w = s.B / dens.rho[:, None] if config.mhd else s.B
     t_rates = _timed(rates, s.v, s.u, s.alpha, s.alpha_B, s.psi, s.m, s.x, nl.idx, w, dens, length)
     per_step = wall / steps

@@ -57,9 +57,10 @@ class Density(eqx.Module):
     converged: jnp.ndarray  # scalar bool: every particle within h_tol
 
 
-def _sums(h, m, x, idx, box: Box, kernel: Kernel, ndim: int):
+def _sums(h, m, x, idx, length, box: Box, kernel: Kernel, ndim: int):
     """Σ_b m_b W_ab, Σ_b m_b ∂W_ab/∂h_a and Σ_b m_b ∂²W_ab/∂h_a² at h_a, self term
-    included, one pass (``idx``: the rows, (N, K))."""
+    included, one pass (``idx``: the rows, (N, K); ``length``: the prefixes of the rows
+    to visit, or None for the whole rows)."""
 
     def derivatives(r, h_a):
         """(W, ∂W/∂h, ∂²W/∂h²): the second derivative as the h-tangent of the first."""
@@ -70,11 +71,12 @@ def _sums(h, m, x, idx, box: Box, kernel: Kernel, ndim: int):
         mb = jnp.where(nb.valid, gather(m, nb.j), 0.0)
         return tuple(ci + mb * di for ci, di in zip(c, derivatives(nb.r, h_a)))
 
-    return blocked_neighbour_loop(x, idx, box, body, tuple(m * di for di in derivatives(jnp.zeros_like(h), h)), h)
+    return blocked_neighbour_loop(x, idx, box, body, tuple(m * di for di in derivatives(jnp.zeros_like(h), h)), h,
+                                  length=length)
 
 
-@functools.partial(jax.custom_jvp, nondiff_argnums=(4, 5, 6))
-def _sums_at_root(h, m, x, idx, box: Box, kernel: Kernel, ndim: int, extrapolated):
+@functools.partial(jax.custom_jvp, nondiff_argnums=(5, 6, 7))
+def _sums_at_root(h, m, x, idx, length, box: Box, kernel: Kernel, ndim: int, extrapolated):
     """``_sums`` at h = h* with the values ``extrapolated`` from the iteration's last pass
     (module docstring) and the derivatives of a pass at h* (traced only when the solve is
     differentiated)."""
@@ -83,9 +85,9 @@ def _sums_at_root(h, m, x, idx, box: Box, kernel: Kernel, ndim: int, extrapolate
 
 @_sums_at_root.defjvp
 def _sums_at_root_jvp(box, kernel, ndim, primals, tangents):
-    h, m, x, idx, _ = primals
-    dh, dm, dx, _, _ = tangents
-    return jax.jvp(lambda h, m, x: _sums(h, m, x, idx, box, kernel, ndim), (h, m, x), (dh, dm, dx))
+    h, m, x, idx, length, _ = primals
+    dh, dm, dx = tangents[:3]
+    return jax.jvp(lambda h, m, x: _sums(h, m, x, idx, length, box, kernel, ndim), (h, m, x), (dh, dm, dx))
 
 
 def _residual(h, m, hfact, rho_sum, drho_dh, ndim):
@@ -95,10 +97,13 @@ def _residual(h, m, hfact, rho_sum, drho_dh, ndim):
 
 
 def solve_density(h0, m, hfact, x, idx, box: Box, kernel: Kernel, ndim: int, tol: float,
-                  max_iter: int) -> Density:
+                  max_iter: int, length=None) -> Density:
     """Solve for (h, ρ, Ω) starting from the guess ``h0`` (see module docstring).
 
-    ``x`` (N, d) positions, ``idx`` (N, K) neighbour rows covering R max(h_a, h_b).
+    ``x`` (N, d) positions, ``idx`` (N, K) neighbour rows covering R max(h_a, h_b);
+    ``length``: (N,) prefixes of the rows that hold those pairs at every h the solve
+    visits (``NeighbourSearch.support_prefix``; the caller checks that they did, see
+    ``integrate.locate``), or None for the whole rows.
     """
     h0 = jax.lax.stop_gradient(h0)
     m_s, hfact_s, x_s = (jax.lax.stop_gradient(a) for a in (m, hfact, x))
@@ -109,7 +114,7 @@ def solve_density(h0, m, hfact, x, idx, box: Box, kernel: Kernel, ndim: int, tol
 
     def body(carry):
         h, lo, hi, it, done = carry[:5]
-        sums = _sums(h, m_s, x_s, idx, box, kernel, ndim)
+        sums = _sums(h, m_s, x_s, idx, length, box, kernel, ndim)
         g, dg = _residual(h, m_s, hfact_s, sums[0], sums[1], ndim)
         # g < 0 ⇔ h below the root (ρ_h falls faster than ρ_sum as h grows)
         lo = jnp.where(g < 0, h, lo)
@@ -135,7 +140,7 @@ def solve_density(h0, m, hfact, x, idx, box: Box, kernel: Kernel, ndim: int, tol
 
     # one differentiable Newton step from the root: value unchanged to O(tol²),
     # derivative = implicit-function derivative
-    rho_sum, drho_dh_star, d2rho_dh2 = _sums_at_root(h_star, m, x, idx, box, kernel, ndim, extrapolated)
+    rho_sum, drho_dh_star, d2rho_dh2 = _sums_at_root(h_star, m, x, idx, length, box, kernel, ndim, extrapolated)
     g, dg = _residual(h_star, m, hfact, rho_sum, drho_dh_star, ndim)
     h = h_star - g / dg
     # Σ m ∂W/∂h at the differentiable h, to first order about h* (module docstring)

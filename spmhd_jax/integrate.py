@@ -153,13 +153,17 @@ def locate(x, h_guess, m, nl: NeighbourList, config: Config, params: Params, bat
     """Neighbour update and density/h solve at positions ``x``: (nl, length, dens, stale,
     rebuilt).
 
-    ``length``: per row of ``nl.idx``, the prefix that holds every pair inside the kernel
-    supports at the solved h (``NeighbourSearch.support_prefix``: the near entries while
-    (4) of ``neighbours`` holds, about two thirds of the row in 3D, else the whole row), the
-    ``length`` of the force pass.  ``batch_axis``: the name of an enclosing ``vmap`` axis
-    (``ensemble.py``); the rebuild decision is then shared by the batch (any member's need
-    rebuilds every member's list), which keeps the ``lax.cond`` a cond instead of a select
-    that builds every step."""
+    The density solve and the force pass visit only a prefix of each row of ``nl.idx``,
+    the one that holds every pair inside the kernel supports
+    (``NeighbourSearch.support_prefix``: the near entries while (4) of ``neighbours``
+    holds, about two thirds of the row in 3D, else the whole row).  The solve starts on
+    the prefixes at the guess; if its h (with 2 h_tol of room for the last pass's h)
+    leaves them, it is solved again on the whole rows (rare: h grew by more than
+    h_margin, or the particles have moved since the build).  ``length``: the prefixes at
+    the solved h, for the force pass.  ``batch_axis``: the name of an enclosing ``vmap``
+    axis (``ensemble.py``); the rebuild decision and the second solve are then shared by
+    the batch (any member's need decides for every member), which keeps each ``lax.cond``
+    a cond instead of a select that computes both branches every step."""
     search = neighbour_search(config)
     xs, hs = jax.lax.stop_gradient(x), jax.lax.stop_gradient(h_guess)
     # rebuild now if the list could not cover h growing by h_margin during the solve
@@ -167,8 +171,20 @@ def locate(x, h_guess, m, nl: NeighbourList, config: Config, params: Params, bat
     if batch_axis is not None:
         rebuild = jax.lax.psum(rebuild.astype(jnp.int32), batch_axis) > 0
     nl = jax.lax.cond(rebuild, lambda: search.build(xs, hs, nl), lambda: nl)
-    dens = solve_density(h_guess, m, params.hfact, x, nl.idx, config.box, config.kernel_fn,
-                         config.ndim, config.h_tol, config.h_max_iter)
+
+    def solve(length):
+        return solve_density(h_guess, m, params.hfact, x, nl.idx, config.box, config.kernel_fn,
+                             config.ndim, config.h_tol, config.h_max_iter, length=length)
+
+    full = jnp.minimum(nl.count, nl.capacity)
+    guess = search.support_prefix(xs, hs, nl)
+    dens = solve(guess)
+    # the last pass's h is within h_tol of the solved one
+    h_room = jax.lax.stop_gradient(dens.h) * (1.0 + 2.0 * config.h_tol)
+    again = jnp.any(guess < full) & ~search.near_covers(xs, h_room, nl)
+    if batch_axis is not None:
+        again = jax.lax.psum(again.astype(jnp.int32), batch_axis) > 0
+    dens = jax.lax.cond(again, lambda: solve(full), lambda: dens)
     h_solved = jax.lax.stop_gradient(dens.h)
     stale = search.needs_rebuild(xs, h_solved, nl)
     return nl, search.support_prefix(xs, h_solved, nl), dens, stale, rebuild

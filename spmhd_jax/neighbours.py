@@ -628,20 +628,25 @@ class NeighbourSearch:
             ok = ok & (self.search_factor * jnp.max(h) <= nl.aux.cutoff)
         return ~ok
 
-    def support_prefix(self, x, h, nl: NeighbourList) -> jnp.ndarray:
-        """jit-compatible (N,) int32: per row, the number of leading entries of ``nl.idx``
-        that hold every pair inside the kernel supports, |r_ab| < R max(h_a, h_b), at
-        (x, h): ``near_count`` where (4) of the module docstring holds, else the whole row
-        (min(count, K)).  The ``length`` of the pair loops whose terms vanish outside the
-        supports (the force pass)."""
+    def near_covers(self, x, h, nl: NeighbourList) -> jnp.ndarray:
+        """jit-compatible scalar bool: (4) of the module docstring,
+        R (1 + δ) h⁰_a − R h_a ≥ 2 d_max for every a: the first ``near_count`` entries of
+        each row hold every pair inside the kernel supports at (x, h)."""
         x = jax.lax.stop_gradient(jnp.asarray(x))
         h = jax.lax.stop_gradient(jnp.asarray(h))
         d = self.box.minimum_image(x - nl.x_build)
         dmax = jnp.sqrt(jnp.max(jnp.sum(d * d, axis=-1)))
         R = self.kernel_radius
-        covered = jnp.all(R * (1.0 + self.near_margin) * nl.h_build - R * h >= 2.0 * dmax)
+        return jnp.all(R * (1.0 + self.near_margin) * nl.h_build - R * h >= 2.0 * dmax)
+
+    def support_prefix(self, x, h, nl: NeighbourList) -> jnp.ndarray:
+        """jit-compatible (N,) int32: per row, the number of leading entries of ``nl.idx``
+        that hold every pair inside the kernel supports, |r_ab| < R max(h_a, h_b), at
+        (x, h): ``near_count`` where ``near_covers``, else the whole row (min(count,
+        K)).  The ``length`` of the pair loops whose terms vanish outside the supports
+        (the force pass, the density sums)."""
         full = jnp.minimum(nl.count, nl.capacity)
-        return jnp.where(covered, jnp.minimum(nl.near_count, full), full)
+        return jnp.where(self.near_covers(x, h, nl), jnp.minimum(nl.near_count, full), full)
 
     def update(self, x, h, nl: NeighbourList) -> NeighbourList:
         """lax.cond(needs_rebuild, build, identity)."""

@@ -256,6 +256,46 @@ def test_rates_on_the_support_prefixes_equal_those_on_the_full_rows_bit_for_bit(
         np.testing.assert_allclose(b, a, rtol=1e-12, atol=1e-12 * float(np.max(np.abs(a))), err_msg=name)
 
 
+def test_density_solve_on_the_near_prefixes_and_its_fallback_to_the_whole_rows():
+    """locate solves for h on the rows' near prefixes where (4) of neighbours holds at the
+    guess: just after a build the same sums as on the whole rows (to 1e-13: the test
+    suite's -O0 code generation rounds the two programs apart, at -O3 they agree bit for
+    bit).  A list built at 0.9 h
+    still covers the supports at h with its skin (1.15 × 0.9 > 1), but its near prefixes
+    do not: the solve on them alone converges to a wrong h (off by 1e-3, 10 h_tol); locate
+    sees that the solved h left the prefixes and solves again on the whole rows, giving
+    the whole rows' h to rounding (the two solves are different programs)."""
+    from spmhd_jax.density import solve_density
+
+    scene = setups.make_scene("orszag-tang", ndim=3, nx=16, nz=6)
+    carry = integrate.prepare(scene)
+    config, params, s = scene.config, scene.params, carry.state
+    search = integrate.neighbour_search(config)
+    locate = jax.jit(lambda x, h, nl: integrate.locate(x, h, s.m, nl, config, params))
+
+    def solve(h0, nl, length=None):
+        return solve_density(h0, s.m, params.hfact, s.x, nl.idx, config.box, config.kernel_fn, config.ndim,
+                             config.h_tol, config.h_max_iter, length=length)
+
+    nl = jax.jit(search.build)(s.x, s.h, carry.nl)
+    nl, _, dens, _, rebuilt = locate(s.x, s.h, nl)
+    assert not bool(rebuilt) and bool(search.near_covers(s.x, s.h, nl))
+    whole = solve(s.h, nl)
+    for name in ("h", "rho", "omega"):   # the same sums; the two programs may round a last bit apart
+        np.testing.assert_allclose(np.asarray(getattr(dens, name)), np.asarray(getattr(whole, name)), rtol=1e-13,
+                                   err_msg=name)
+
+    h0 = 0.9 * s.h
+    nl = jax.jit(search.build)(s.x, h0, carry.nl)
+    nl, _, dens, stale, rebuilt = locate(s.x, h0, nl)
+    assert not bool(rebuilt) and not bool(stale) and bool(dens.converged)
+    whole = solve(h0, nl)
+    np.testing.assert_allclose(np.asarray(dens.h), np.asarray(whole.h), rtol=1e-12)
+    assert float(jnp.max(whole.h / h0)) > 1.05
+    on_prefix = solve(h0, nl, nl.near_count)
+    assert float(jnp.max(jnp.abs(on_prefix.h / whole.h - 1))) > 5e-4   # 10 h_tol (measured 9.8e-4)
+
+
 def test_blocked_pair_loops_give_the_same_bits_and_gradients(monkeypatch):
     """The force and density passes visit the particles in blocks
     (operators.blocked_neighbour_loop; one block below operators.BLOCK particles).  With

@@ -69,8 +69,8 @@ def test_h_growing_past_the_neighbour_list_is_stale_and_stops_after_retries(monk
     three times, then stops with the advice to raise h_margin or the skin."""
     original = integrate.solve_density
 
-    def inflating(h, m, hfact, x, idx, *rest):
-        d = original(h, m, hfact, x, idx, *rest)
+    def inflating(h, m, hfact, x, idx, *rest, **kwargs):
+        d = original(h, m, hfact, x, idx, *rest, **kwargs)
         return eqx.tree_at(lambda q: q.h, d, 1.6 * h)
 
     monkeypatch.setattr(integrate, "solve_density", inflating)
@@ -97,8 +97,8 @@ def test_h_outgrowing_the_periodic_box_stops_with_the_last_good_state(monkeypatc
     no list can be built, and the run stops naming the largest h instead of crashing."""
     original = integrate.solve_density
 
-    def inflating(h, m, hfact, x, idx, *rest):
-        d = original(h, m, hfact, x, idx, *rest)
+    def inflating(h, m, hfact, x, idx, *rest, **kwargs):
+        d = original(h, m, hfact, x, idx, *rest, **kwargs)
         return eqx.tree_at(lambda q: q.h, d, 1.6 * h)
 
     scene = periodic_box_scene(ndim=2, n_per_axis=8, neighbour_skin=0.5, h_margin=0.2)
