@@ -418,7 +418,9 @@ def _release_free_heap():
 
 def _compiled(chunk, carry: Carry, params: Params, t_end, dt_min, config: Config, n_steps: int):
     """``chunk`` (``advance`` or ``advance_in_place``) compiled for these arguments'
-    shapes and types, the compiler's freed heap then released (``_release_free_heap``)."""
+    shapes and types, the compiler's freed heap then released (``_release_free_heap``).
+    JAX keeps the lowering and the executable in memory: a second call with the same
+    types compiles nothing."""
     program = chunk.lower(carry, params, t_end, dt_min, config, n_steps).compile()
     _release_free_heap()
     return program
