@@ -9,7 +9,8 @@ in row ``a``, every particle ``b ≠ a`` with
     |r_ab| < (1 + s) R max(h⁰_a, h⁰_b)                                   (1)
 
 where ``r_ab`` is the minimum-image separation (``Box.minimum_image``).  Rows are not
-sorted and are padded with ``N`` (never a valid index), so
+sorted by distance (but see "Near partners first") and are padded with ``N`` (never a
+valid index), so
 ``jnp.take(f, nl.idx, axis=0, mode='fill', fill_value=0)`` and the mask
 ``nl.idx < N`` give padded gathers.
 
@@ -38,12 +39,13 @@ says that while
 
 every pair inside the kernel supports at the current (x, h) is among the first
 ``near_count`` entries of its rows.  ``support_prefix`` gives, per row, the prefix the
-pair passes must visit: ``near_count`` where (4) holds (just after a build, whenever h
-grew by at most δ), the whole row otherwise.  The later entries of a row lie outside
-the supports, where every pair term vanishes, so visiting only the prefixes
-(``operators.blocked_neighbour_loop``'s ``length``) gives the sums over the whole rows
-bit for bit; on the 3D Orszag-Tang slab at t = 0 the prefix holds 56 of the 84 entries
-(skin 0.15).
+pair passes must visit: ``near_count`` where (4) holds (just after a build if h grew by
+at most δ, and later while the particles have moved less than R δ h / 2), the whole row
+otherwise.  The later entries of a row lie outside the supports, where every pair term
+vanishes, so visiting only the prefixes (``operators.blocked_neighbour_loop``'s
+``length``) gives the sums over the whole rows bit for bit; on the 3D Orszag-Tang slab
+at t = 0 the prefix holds 56 of the 84 entries (skin 0.15).  The density solve and the
+force pass use them (``integrate.locate``).
 
 Capacity and failure.  ``allocate`` (outside jit) chooses the row capacity
 ``K = ceil(margin · max count)``.  ``build`` (inside jit) keeps ``K``; ``count`` holds
@@ -146,7 +148,8 @@ class NeighbourList(eqx.Module):
     """Fixed-capacity neighbour rows (an equinox Module, hence a pytree).
 
     idx:      (N, K) int32 neighbour indices of each particle, self excluded, padded
-              with N (never a valid index).  Rows are not sorted.
+              with N (never a valid index).  The entries of (3) come first in each
+              row; the rows are not otherwise sorted.
     count:    (N,) int32 true number of neighbours found at the last build (may
               exceed K: overflow; also set above K when the build failed, see the
               module docstring).
