@@ -158,8 +158,8 @@ def locate(x, h_guess, m, nl: NeighbourList, config: Config, params: Params, bat
     (``NeighbourSearch.support_prefix``: the near entries while (4) of ``neighbours``
     holds, about two thirds of the row in 3D, else the whole row).  The solve starts on
     the prefixes at the guess; if its h (with 2 h_tol of room for the last pass's h)
-    leaves them, it is solved again on the whole rows (rare: h grew by more than
-    h_margin, or the particles have moved since the build).  ``length``: the prefixes at
+    leaves them, it is solved again on the whole rows (rare: h grew in the solve by about
+    h_margin or more).  ``length``: the prefixes at
     the solved h, for the force pass.  ``batch_axis``: the name of an enclosing ``vmap``
     axis (``ensemble.py``); the rebuild decision and the second solve are then shared by
     the batch (any member's need decides for every member), which keeps each ``lax.cond``
@@ -316,8 +316,8 @@ def step(carry: Carry, params: Params, config: Config, t_end, dt_min, batch_axis
                               params, length=length)
     else:
         nl, _, dens, fluid, rates, stale, rebuilt = evaluate(x_new, v_pred, u_pred, al_pred, aB_pred, w_pred,
-                                                          psi_pred, h_guess, s.m, carry.nl, config, params,
-                                                          batch_axis=batch_axis)
+                                                             psi_pred, h_guess, s.m, carry.nl, config, params,
+                                                             batch_axis=batch_axis)
         n_sub = 0
     w_new = w_half + 0.5 * dt * rates.dwdt
     if config.potential_field:   # the field of the corrected potentials: one more pass
