@@ -176,7 +176,7 @@ def locate(x, h_guess, m, nl: NeighbourList, config: Config, params: Params, bat
         return solve_density(h_guess, m, params.hfact, x, nl.idx, config.box, config.kernel_fn,
                              config.ndim, config.h_tol, config.h_max_iter, length=length)
 
-    full = jnp.minimum(nl.count, nl.capacity)
+    full = nl.listed
     guess = search.support_prefix(xs, hs, nl)
     dens = solve(guess)
     # the last pass's h is within h_tol of the solved one

@@ -66,8 +66,9 @@ what is wrong (for example a periodic box too small for the search radius).
 
 Backends
 --------
-``native`` (default): a host search called inside jit through ``jax.pure_callback``
-(``vmap_method='sequential'``).  Where h is nearly uniform (max h ≤ 2 min h) and the
+``native`` (default): a host search called inside jit through
+``jax.experimental.buffer_callback`` (``vmap_method='sequential'``), which fills XLA's
+output buffers in place.  Where h is nearly uniform (max h ≤ 2 min h) and the
 grid is not mostly empty, it is the numba cell list of ``cell_list`` (threaded over
 columns of cells; rows independent of the thread count): on the 3D Orszag-Tang slab at
 nx = 64, 1.1–1.3 µs per particle per rebuild on 2 cores against 10–13 µs for the tree
@@ -120,7 +121,6 @@ import numpy as np
 from jax.experimental.buffer_callback import buffer_callback
 
 from .box import Box
-from .operators import blocked_neighbour_loop, gather
 
 BACKENDS = ("native", "jaxmd")
 
@@ -177,6 +177,11 @@ class NeighbourList(eqx.Module):
     def excess(self) -> jnp.ndarray:
         """(N,) entries beyond the capacity, count - K."""
         return self.count - self.capacity
+
+    @property
+    def listed(self) -> jnp.ndarray:
+        """(N,) entries held in each row, min(count, K)."""
+        return jnp.minimum(self.count, self.capacity)
 
     @property
     def overflow(self) -> jnp.ndarray:
@@ -498,7 +503,7 @@ class NeighbourSearch:
     """Neighbour search for a box, kernel radius R and fractional skin s.
 
     Frozen and hashable (a static jit argument).  ``backend`` is ``'native'``
-    (host cell list or cKDTree through ``pure_callback``, per-particle radii; the default) or
+    (host cell list or cKDTree through ``buffer_callback``, per-particle radii; the default) or
     ``'jaxmd'`` (jax-md cell list with one global cutoff, filtered to the same
     pair set).  ``near_margin``: δ of eq. (3), at most the skin.  See the module
     docstring for the exact semantics.
@@ -621,12 +626,7 @@ class NeighbourSearch:
     def needs_rebuild(self, x, h, nl: NeighbourList) -> jnp.ndarray:
         """jit-compatible scalar bool: not [ R(1+s) h⁰_a − R h_a ≥ 2 d_max for all a ]
         (jaxmd also: (1+s) R max(h) above the allocated global cutoff)."""
-        x = jax.lax.stop_gradient(jnp.asarray(x))
-        h = jax.lax.stop_gradient(jnp.asarray(h))
-        d = self.box.minimum_image(x - nl.x_build)
-        dmax = jnp.sqrt(jnp.max(jnp.sum(d * d, axis=-1)))
-        R = self.kernel_radius
-        ok = jnp.all(R * (1.0 + self.skin) * nl.h_build - R * h >= 2.0 * dmax)
+        ok = self._covers(x, h, nl, self.skin)
         if self.backend == "jaxmd":
             ok = ok & (self.search_factor * jnp.max(h) <= nl.aux.cutoff)
         return ~ok
@@ -635,12 +635,17 @@ class NeighbourSearch:
         """jit-compatible scalar bool: (4) of the module docstring,
         R (1 + δ) h⁰_a − R h_a ≥ 2 d_max for every a: the first ``near_count`` entries of
         each row hold every pair inside the kernel supports at (x, h)."""
+        return self._covers(x, h, nl, self.near_margin)
+
+    def _covers(self, x, h, nl: NeighbourList, margin):
+        """R (1 + margin) h⁰_a − R h_a ≥ 2 d_max for every a: (2) with margin = s, (4)
+        with margin = δ."""
         x = jax.lax.stop_gradient(jnp.asarray(x))
         h = jax.lax.stop_gradient(jnp.asarray(h))
         d = self.box.minimum_image(x - nl.x_build)
         dmax = jnp.sqrt(jnp.max(jnp.sum(d * d, axis=-1)))
         R = self.kernel_radius
-        return jnp.all(R * (1.0 + self.near_margin) * nl.h_build - R * h >= 2.0 * dmax)
+        return jnp.all(R * (1.0 + margin) * nl.h_build - R * h >= 2.0 * dmax)
 
     def support_prefix(self, x, h, nl: NeighbourList) -> jnp.ndarray:
         """jit-compatible (N,) int32: per row, the number of leading entries of ``nl.idx``
@@ -648,7 +653,7 @@ class NeighbourSearch:
         (x, h): ``near_count`` where ``near_covers``, else the whole row (min(count,
         K)).  The ``length`` of the pair loops whose terms vanish outside the supports
         (the force pass, the density sums)."""
-        full = jnp.minimum(nl.count, nl.capacity)
+        full = nl.listed
         return jnp.where(self.near_covers(x, h, nl), jnp.minimum(nl.near_count, full), full)
 
     def update(self, x, h, nl: NeighbourList) -> NeighbourList:
@@ -726,9 +731,9 @@ class NeighbourSearch:
         dx = self.box.minimum_image(xb - x[:, None, :])
         d2 = jnp.sum(dx * dx, axis=-1)
         hb = jnp.take(h, cand, axis=0, mode="fill", fill_value=0.0)
-        rm = self.search_factor * jnp.maximum(h[:, None], hb)
+        hm = jnp.maximum(h[:, None], hb)
+        rm, rn = self.search_factor * hm, self.near_factor * hm
         mask = valid & (d2 < rm * rm)
-        rn = self.near_factor * jnp.maximum(h[:, None], hb)
         first = mask & (d2 < rn * rn)
         rest = mask & ~first
         count = jnp.sum(mask, axis=1, dtype=jnp.int32)

@@ -68,14 +68,13 @@ def gather(arr, j):
     return jnp.stack([a.at[j].get(mode="promise_in_bounds") for a in arr])
 
 
-def neighbour_loop(x, idx, box: Box, body, carry, *, slot_major=False, length=None):
+def neighbour_loop(x, idx, box: Box, body, carry):
     """``carry = body(carry, nb)`` for each of the K neighbour slots of ``idx``.
 
     ``x`` is (N, d); inside the loop vectors are component-major (d, N).  ``idx`` is
-    (N, K), or (K, N) with ``slot_major=True``: the loop visits the rows slot by slot,
-    so it transposes (N, K) rows first (11 ms for 27,648 × 110 int32 indices, once per
-    call: a caller that runs several passes over one set of rows transposes once and
-    passes them slot-major; ``blocked_neighbour_loop`` transposes block by block).
+    (N, K): the loop visits the rows slot by slot, so it transposes them first (11 ms for
+    27,648 × 110 int32 indices, once per call; ``blocked_neighbour_loop`` transposes
+    block by block).
 
     A slot that is padding in every row is skipped (``lax.cond``): the capacity is
     chosen above the largest count (``NeighbourSearch.allocate``'s margin), so the last
@@ -83,16 +82,11 @@ def neighbour_loop(x, idx, box: Box, body, carry, *, slot_major=False, length=No
     the 73 support slots used, the force pass 7.3 -> 4.0 µs per particle), and padding adds
     exact zeros, so skipping it changes no sum.  Under ``vmap`` with batched rows the
     cond becomes a select and every slot is visited, as without the test.
-
-    ``length``: (N,) or None.  Given, only the first ``length[a]`` entries of row a are
-    visited (the later ones are treated as padding) and the slots from max(length) on are
-    skipped without looking at them: the rows cut to a prefix that holds every pair the
-    body needs (``neighbours.support_prefix``).
     """
-    idx_t = idx if slot_major else idx.T  # (K, N): each slot a contiguous vector
+    idx_t = idx.T  # (K, N): each slot a contiguous vector
     n = idx_t.shape[1]
     x_t = x.T
-    return _slot_loop(x_t, x_t, idx_t, jnp.arange(n, dtype=idx.dtype), n, box, body, carry, length)
+    return _slot_loop(x_t, x_t, idx_t, jnp.arange(n, dtype=idx.dtype), n, box, body, carry)
 
 
 def _pair(x_t_a, x_t, col, a_index, n, box: Box):
@@ -139,8 +133,7 @@ def _slot_loop(x_t_a, x_t, idx_t, a_index, n, box: Box, body, carry, length=None
 BLOCK = 6000
 
 
-def blocked_neighbour_loop(x, idx, box: Box, body, carry, a_side, *, slot_major=False, block=None,
-                           length=None):
+def blocked_neighbour_loop(x, idx, box: Box, body, carry, a_side, *, block=None, length=None):
     """``neighbour_loop`` over blocks of ``block`` particles: the slots of one block are all
     visited before the next block starts, so the block's accumulators and intermediates
     stay in cache (``neighbour_loop`` streams every (N,) intermediate through memory once
@@ -157,10 +150,14 @@ def blocked_neighbour_loop(x, idx, box: Box, body, carry, a_side, *, slot_major=
     (default ``BLOCK``; a power of two is slower, measured: cache-set aliasing of the
     block's arrays).  The sums are the same for any block size to rounding: a particle's
     slots are visited in the same order with the same operations (XLA's code for another
-    array length may round a last bit differently).  ``length``: as in ``neighbour_loop``,
-    the slots skipped from the longest prefix of each block on.
+    array length may round a last bit differently).
+
+    ``length``: (N,) or None.  Given, only the first ``length[a]`` entries of row a are
+    visited (the later ones are treated as padding), and a block's slots from its longest
+    prefix on are skipped without looking at them: the rows cut to a prefix that holds
+    every pair the body needs (``NeighbourSearch.support_prefix``).
     """
-    n = idx.shape[1] if slot_major else idx.shape[0]
+    n = idx.shape[0]
     x_t = x.T
     B = min(BLOCK if block is None else block, n)
     n_blocks = -(-n // B)
@@ -172,7 +169,7 @@ def blocked_neighbour_loop(x, idx, box: Box, body, carry, a_side, *, slot_major=
         a = cut(a_side, s)
         # (N, K) rows are cut and turned slot-major block by block: no transposed copy
         # of the whole list (as fast, measured; 0.4 kB per particle less at 64³)
-        rows = cut(idx, s) if slot_major else jax.lax.dynamic_slice_in_dim(idx, s, B, axis=0).T
+        rows = jax.lax.dynamic_slice_in_dim(idx, s, B, axis=0).T
         c = _slot_loop(cut(x_t, s), x_t, rows, a_index, n, box,
                        lambda c, nb: body(c, nb, a), cut(carry, s), None if length is None else cut(length, s))
         return jax.tree.map(lambda o, v: jax.lax.dynamic_update_slice_in_dim(o, v, s, axis=-1), out, c)

@@ -250,7 +250,7 @@ def test_rates_on_the_support_prefixes_equal_those_on_the_full_rows_bit_for_bit(
     on_prefixes = five_steps()
     assert sum(used) >= 3, used
     monkeypatch.setattr(neighbours.NeighbourSearch, "support_prefix",
-                        lambda self, x, h, nl: jnp.minimum(nl.count, nl.capacity))
+                        lambda self, x, h, nl: nl.listed)
     on_rows = five_steps()
     for a, b, name in zip(on_prefixes, on_rows, ("x", "v", "u", "B", "psi", "h")):
         np.testing.assert_allclose(b, a, rtol=1e-12, atol=1e-12 * float(np.max(np.abs(a))), err_msg=name)
