@@ -66,7 +66,8 @@ class Config:
     conductivity:   artificial conductivity with the pressure-difference signal
                     speed (Price 2008); only with the adiabatic EOS.
     C_cour, C_force: Courant and force time-step factors (Phantom: 0.3, 0.25).
-    h_tol:          Newton–Raphson tolerance on |Δh|/h (Phantom: 1e-4).
+    h_tol:          accuracy of the h solve: h within ~h_tol² of the root, the last
+                    Newton step below h_tol^(2/3) (``density``; Phantom: 1e-4).
     h_max_iter:     iterations before the h solve is reported as not converged.
     neighbour_backend, neighbour_skin: see ``neighbours.NeighbourSearch``.
     h_margin:       growth of h within a step allowed for when deciding to reuse

@@ -8,7 +8,17 @@ For each particle (Springel & Hernquist 2002; Monaghan 2002; Price 2012 §2.6):
 are solved together as the root of ``g(h) = Σ_b m_b W_ab(h) - ρ_h(h)`` by
 Newton–Raphson with ``g'(h) = Σ_b m_b ∂W_ab/∂h + d ρ_h/h``, each step limited to
 [0.8h, 1.2h] as in Phantom, inside a bracket that falls back to bisection when a
-Newton step leaves it.  Iteration stops when |Δh|/h < h_tol for every particle.
+Newton step leaves it.
+
+Stopping rule.  Iteration stops when the last Newton step |Δh|/h < h_tol^(2/3) for
+every particle (``step_tolerance``; 2.2e-3 at Phantom's h_tol = 1e-4).  The returned h
+is not that step's end point but the root of the sums extrapolated to second order
+from the last pass (below), within O((Δh/h)³) ≤ h_tol² of the true root: the accuracy
+that Phantom's rule, |Δh|/h < h_tol with the plain Newton update, gives (its error is
+the square of the step).  From the continuity-equation guess (``integrate.predicted_h``)
+the first step is below 1e-3 everywhere on the 3D Orszag-Tang slab (median 7e-5), so a
+step costs one density pass where the rule |Δh|/h < h_tol needed two (a third of the
+particles start more than 1e-4 off), and the h of the two passes differ by < 1e-10.
 
 The grad-h term is ``Ω_a = 1 - (∂h_a/∂ρ_a) Σ_b m_b ∂W_ab(h_a)/∂h_a`` with
 ``∂h/∂ρ = -h/(dρ)``, and ρ_a = ρ_h(h_a) (Price 2012 eq. 29).
@@ -22,16 +32,16 @@ h; the same pass sums ∂²W_ab/∂h_a² at the root h*, and
 
     Σ_b m_b ∂W_ab(h)/∂h ≈ Σ_b m_b ∂W_ab(h*)/∂h + (h - h*) Σ_b m_b ∂²W_ab(h*)/∂h²
 
-is exact to O((h - h*)²), i.e. to the square of the last Newton step (h_tol² or
-below), and carries the ∂²ρ_sum/∂h² dh/dθ term.
+is exact to O((h - h*)²), i.e. to the square of the last Newton step (h_tol^(4/3) or
+below, relative), and carries the ∂²ρ_sum/∂h² dh/dθ term.
 
 The sums at h* are not summed again.  Each pass of the iteration sums ∂²W/∂h² too, and
-the last one, at h* - δ (δ the last Newton step, |δ| < h_tol h*), gives them at h* by
+the last one, at h* - δ (δ the last Newton step, |δ| < h_tol^(2/3) h*), gives them at h* by
 Taylor's formula,
 
     ρ_sum(h*) ≈ ρ_sum + δ ∂ρ_sum/∂h + ½ δ² ∂²ρ_sum/∂h²,   ∂ρ_sum/∂h(h*) ≈ ∂ρ_sum/∂h + δ ∂²ρ_sum/∂h²,
 
-to O(δ³) and O(δ²) (relative h_tol³ and h_tol² or below).  Their derivatives come from
+to O(δ³) and O(δ²) (relative h_tol² and h_tol^(4/3) or below).  Their derivatives come from
 a pass at h* that is traced only when the solve is differentiated (``_sums_at_root``, a
 ``custom_jvp`` whose primal is the extrapolation and whose tangent is the pass's), so a
 forward solve costs the iteration's passes alone and a differentiated one one more.
@@ -54,7 +64,14 @@ class Density(eqx.Module):
     rho: jnp.ndarray        # ρ_h(h) = m (h_fact/h)^d
     omega: jnp.ndarray      # grad-h term Ω
     n_iter: jnp.ndarray     # Newton iterations used (scalar)
-    converged: jnp.ndarray  # scalar bool: every particle within h_tol
+    converged: jnp.ndarray  # scalar bool: every particle's last step within step_tolerance(h_tol)
+
+
+def step_tolerance(tol: float) -> float:
+    """The largest last Newton step |Δh|/h at which the solve stops, h_tol^(2/3): the
+    second-order extrapolation from that pass leaves an error O((Δh/h)³) ≤ h_tol²
+    (module docstring)."""
+    return tol ** (2.0 / 3.0)
 
 
 def _sums(h, m, x, idx, length, box: Box, kernel: Kernel, ndim: int):
@@ -106,6 +123,7 @@ def solve_density(h0, m, hfact, x, idx, box: Box, kernel: Kernel, ndim: int, tol
     ``integrate.locate``), or None for the whole rows.
     """
     h0 = jax.lax.stop_gradient(h0)
+    step = step_tolerance(tol)
     m_s, hfact_s, x_s = (jax.lax.stop_gradient(a) for a in (m, hfact, x))
 
     def cond(carry):
@@ -124,7 +142,7 @@ def solve_density(h0, m, hfact, x, idx, box: Box, kernel: Kernel, ndim: int, tol
         bisect = jnp.where(jnp.isfinite(hi), 0.5 * (lo + hi), 1.2 * h)
         bad = (dg <= 0) | (h_new < lo) | (h_new > hi) | ~jnp.isfinite(h_new)
         h_new = jnp.where(bad, bisect, h_new)
-        conv = jnp.abs(h_new - h) < tol * h
+        conv = jnp.abs(h_new - h) < step * h
         h_new = jnp.where(done, h, h_new)
         # the sums of this pass and the h they were taken at
         return h_new, lo, hi, it + 1, done | conv, h, sums

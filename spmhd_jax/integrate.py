@@ -48,7 +48,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .config import Config, Params
-from .density import solve_density
+from .density import solve_density, step_tolerance
 from .neighbours import NeighbourList, NeighbourSearch
 from .physics import mhd, nonideal
 from .rates import Fluid, Rates, compute_rates, fluid_state, nonideal_diffusion_rates, potential_field
@@ -157,10 +157,10 @@ def locate(x, h_guess, m, nl: NeighbourList, config: Config, params: Params, bat
     the one that holds every pair inside the kernel supports
     (``NeighbourSearch.support_prefix``: the near entries while (4) of ``neighbours``
     holds, about two thirds of the row in 3D, else the whole row).  The solve starts on
-    the prefixes at the guess; if its h (with 2 h_tol of room for the last pass's h)
-    leaves them, it is solved again on the whole rows (rare: h grew in the solve by about
-    h_margin or more).  ``length``: the prefixes at
-    the solved h, for the force pass.  ``batch_axis``: the name of an enclosing ``vmap``
+    the prefixes at the guess; if its h (with 2 step_tolerance(h_tol) of room for the last
+    pass's h) leaves them, it is solved again on the whole rows (rare: h grew in the solve
+    by about h_margin or more).  ``length``: the prefixes at the solved h, for the force
+    pass.  ``batch_axis``: the name of an enclosing ``vmap``
     axis (``ensemble.py``); the rebuild decision and the second solve are then shared by
     the batch (any member's need decides for every member), which keeps each ``lax.cond``
     a cond instead of a select that computes both branches every step."""
@@ -179,8 +179,8 @@ def locate(x, h_guess, m, nl: NeighbourList, config: Config, params: Params, bat
     full = nl.listed
     guess = search.support_prefix(xs, hs, nl)
     dens = solve(guess)
-    # the last pass's h is within h_tol of the solved one
-    h_room = jax.lax.stop_gradient(dens.h) * (1.0 + 2.0 * config.h_tol)
+    # the last pass's h is within step_tolerance(h_tol) of the solved one
+    h_room = jax.lax.stop_gradient(dens.h) * (1.0 + 2.0 * step_tolerance(config.h_tol))
     again = jnp.any(guess < full) & ~search.near_covers(xs, h_room, nl)
     if batch_axis is not None:
         again = jax.lax.psum(again.astype(jnp.int32), batch_axis) > 0

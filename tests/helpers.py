@@ -7,6 +7,14 @@ from spmhd_jax.setups.lattice import make_lattice
 from spmhd_jax.state import make_state
 
 
+def tight_h(scene, h_tol=1e-6):
+    """``scene`` with the h solve to h_tol² = 1e-12 (``density.step_tolerance``), for the
+    tests that compare with central differences or check conservation below 1e-9: at the
+    default h_tol = 1e-4 h is within ~1e-9 of the root, which moves a difference
+    quotient with ε = 1e-5 by ~1e-4 relative."""
+    return Scene(scene.state, scene.config.replace(h_tol=h_tol), scene.params, scene.meta)
+
+
 def periodic_box_scene(ndim=2, n_per_axis=16, v_rms=0.1, perturbation=0.1, seed=0, u=1.0,
                        **config_kwargs):
     """Perturbed cubic lattice in the unit box, periodic, random velocities (zero mean)."""

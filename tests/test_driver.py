@@ -337,8 +337,9 @@ def test_density_guess_from_the_continuity_equation():
     """The density solve starts each step from ``integrate.predicted_h``: h exp(Δt ∇·v/d),
     ∇·v of the step's first rates.  On the 2D Orszag-Tang vortex (32², a few steps in)
     that guess is more than 5x closer to the solved h at the drifted positions than the
-    old h, the solve from it needs fewer Newton iterations, and it ends at the same h
-    (the converged root does not depend on the guess: 1e-12 relative).  The exponent is
+    old h, the solve from it needs fewer Newton iterations, and it ends at the same h to
+    the solve's accuracy h_tol² (the root does not depend on the guess; measured 1.4e-9
+    relative).  The exponent is
     bounded by ±0.2 and a non-finite ∇·v leaves h as it is (the guess is not where a
     failure is reported)."""
     from spmhd_jax.density import solve_density
@@ -358,7 +359,7 @@ def test_density_guess_from_the_continuity_equation():
     err = lambda h0: float(jnp.max(jnp.abs(h0 - from_old.h) / from_old.h))
     assert err(guess) < 0.2 * err(s.h), (err(guess), err(s.h))
     assert int(from_guess.n_iter) < int(from_old.n_iter)
-    np.testing.assert_allclose(np.asarray(from_guess.h), np.asarray(from_old.h), rtol=1e-12)
+    np.testing.assert_allclose(np.asarray(from_guess.h), np.asarray(from_old.h), rtol=config.h_tol ** 2)
     h = jnp.ones(3)
     bounded = integrate.predicted_h(h, jnp.array([1e3, -1e3, jnp.nan]), 1.0, 2)
     np.testing.assert_allclose(np.asarray(bounded), [np.exp(0.2), np.exp(-0.2), 1.0], rtol=1e-15)

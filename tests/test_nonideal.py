@@ -326,7 +326,8 @@ def test_hall_whistler_and_ion_cyclotron_phase_speeds():
         q = eta * k / 2
         for s in (1, -1):
             w = k * (np.sqrt(1 + q * q) - s * q)
-            scene = _circular_wave(64, k, 0.01, w, s=s, nonideal=("hall",), params=dict(eta_hall=eta))
+            scene = _circular_wave(64, k, 0.01, w, s=s, nonideal=("hall",), params=dict(eta_hall=eta),
+                                   h_tol=1e-6)   # energy to 1e-10 needs h to 1e-12 (helpers.tight_h)
             omega, _, c0, c1 = _track(scene, k, s, [0.05, 0.1, 0.15, 0.2])
             assert abs(omega / w - 1) < 0.02, (k, s, omega / k, w / k)
             assert abs(_energy(c1, scene) / _energy(c0, scene) - 1) < 1e-10

@@ -5,6 +5,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from helpers import tight_h
 
 from spmhd_jax import diagnostics, integrate
 from spmhd_jax.config import Config, default_params
@@ -237,9 +238,9 @@ def test_gradient_through_a_potential_run_matches_finite_differences(induction):
     (the potentials scaled by s; a 3D 8³ box for the vector potential so that dA/dt ≠ 0):
     reverse mode against central differences, 1e-6 relative."""
     if induction == "vector_potential":
-        scene = shear_3d_scene(8, "vector_potential")
+        scene = tight_h(shear_3d_scene(8, "vector_potential"))
     else:
-        scene = make_scene("orszag-tang", ndim=2, nx=16, induction=induction)
+        scene = tight_h(make_scene("orszag-tang", ndim=2, nx=16, induction=induction))
     state0 = integrate.prepare(scene).state
     nl = integrate.allocate_neighbours(state0, scene.config, margin=1.6)
 
@@ -305,7 +306,7 @@ def test_potential_run_restarts_bit_for_bit(tmp_path):
 def test_potential_field_pass_is_the_prepared_field():
     """``rates.potential_field`` on the solved density gives the State's B (the pass the
     step uses for the corrected potentials)."""
-    scene = make_scene("orszag-tang", ndim=2, nx=16, induction="euler_potentials")
+    scene = tight_h(make_scene("orszag-tang", ndim=2, nx=16, induction="euler_potentials"))
     c = integrate.prepare(scene)
     _, _, dens, _, _ = integrate.locate(c.state.x, c.state.h, c.state.m, c.nl, scene.config, scene.params)
     B = potential_field(c.state.potential, c.state.m, c.state.x, c.nl.idx, dens, scene.config)

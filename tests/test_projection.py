@@ -13,6 +13,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from helpers import tight_h
 
 from spmhd_jax import integrate, projection, setups
 
@@ -22,14 +23,14 @@ T_OT = 0.021         # 4 steps of the 24² Orszag-Tang run
 @pytest.fixture(scope="module")
 def ot_runs():
     """The Orszag-Tang run to T_OT in one-step chunks, without and with ``project_every=1``."""
-    scene = setups.make_scene("orszag-tang", ndim=2, nx=24, cleaning=False)
+    scene = tight_h(setups.make_scene("orszag-tang", ndim=2, nx=24, cleaning=False))
     return (scene, integrate.run(scene, T_OT, chunk_steps=1),
             integrate.run(scene, T_OT, chunk_steps=1, project_every=1))
 
 
 @pytest.fixture(scope="module")
 def blob():
-    return setups.make_scene("divergence-advection", nx=24)
+    return tight_h(setups.make_scene("divergence-advection", nx=24))
 
 
 def _vnorm(carry, f):

@@ -3,7 +3,7 @@ differences (float64), a sweep, and a σ fit on the 2D Orszag-Tang vortex."""
 import numpy as np
 import pytest
 
-from helpers import periodic_box_scene
+from helpers import periodic_box_scene, tight_h
 from spmhd_jax import integrate, setups, study
 from spmhd_jax.scene import Scene
 from spmhd_jax.setups import shocktube_scene
@@ -23,7 +23,7 @@ def _check_against_fd(scene, diagnostics, names, n_steps, rtol, floor):
     """Jacobian of the diagnostics (rows) w.r.t. the parameters (columns) in both modes
     against central differences with ε = 1e-5 max(|θ|, 1); entries with |FD| below
     ``floor`` times the row's largest are compared absolutely at rtol × that largest."""
-    f, theta0 = study.objective(scene, diagnostics, names, n_steps)
+    f, theta0 = study.objective(tight_h(scene), diagnostics, names, n_steps)
     forward = study.value_and_jacobian(f, "forward")   # its primal output gives the FD values too
     (y0, code), jac_rev = study.value_and_jacobian(f, "reverse")(theta0)
     (y1, code_f), jac_fwd = forward(theta0)
