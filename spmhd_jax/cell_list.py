@@ -44,7 +44,8 @@ the number of threads.  Rows with more than K partners keep the first K (``count
 holds the true number, so the caller's overflow check sees it).
 
 Measured on the 2-core development machine, the 3D Orszag-Tang close-packed slab at
-nx = 64 (113,664 particles, 86 partners per row): 1.1–1.3 µs per particle per build
+nx = 64 (113,664 particles, 86 partners per row): 1.3–1.5 µs per particle per build (1.7–1.9
+before the stencil's candidates were copied per cell and tested in vectorised loops)
 (2.6–3.1 with a minimum-image test per candidate) against 10–13 µs for the threaded k-d
 tree search, the same pair sets.  The first call
 in a fresh environment compiles the kernel (a few seconds); numba caches it on disk.
@@ -147,65 +148,97 @@ def _separation(xb, xa, shift, each, L, half):
     return d - shift
 
 
+def _stencil_width(runs):
+    """The most cells of one axis that a stencil visits (the widest pair of runs)."""
+    width = (runs[:, :, 1] - runs[:, :, 0] + 1) * (runs[:, :, 0] >= 0)
+    return int(width.sum(axis=1).max()) if len(runs) else 1
+
+
 @numba.njit(parallel=True, cache=True)
 def _fill(xs, hs, order, cell_start, ncell, runs0, runs1, runs2, shifts0, shifts1, shifts2,
-          each, size, factor, near_factor, uniform, K, pad, idx, count, near_count):
+          each, size, factor, near_factor, K, pad, cap, idx, count, near_count):
     """Rows ``idx[a]``, counts and near counts of every particle, parallel over columns
     (c0, c1) of cells.  ``xs`` (N, 3), ``hs``: positions and h in cell order (``order[i]``
-    the particle at cell-order position i); ``cell_start`` the CSR offsets of the cells.
-    A row holds its near partners (``rows``) first, then the others, each group in the
-    order visited."""
+    the particle at cell-order position i); ``cell_start`` the CSR offsets of the cells;
+    ``cap`` at least the candidates of any stencil.
+
+    Per cell, the stencil's candidates are copied once, in the order visited, into
+    contiguous buffers with their runs' shifts; each particle of the cell then tests them
+    all in loops without a branch that depends on the candidate (vectorised; 25 % faster
+    than testing them in the runs' nested loops), one axis at a time so that the squares
+    are summed in the same order as ``neighbours._pair_distance_squared``.  A row holds its
+    near partners first, then the others, each group in the order visited."""
     n0, n1, n2 = ncell[0], ncell[1], ncell[2]
     half = 0.5 * size
-    hmax = hs.max() if hs.size > 0 else 0.0
-    rm_uniform, rn_uniform = factor * hmax, near_factor * hmax
     for col in numba.prange(n0 * n1):
         c0 = col // n1
         c1 = col - c0 * n1
         found = np.empty(K + 1, np.int64)   # cell-order positions of the partners
         near = np.empty(K + 1, np.bool_)    # and whether each is near
+        cand = np.empty(cap, np.int64)      # the stencil's candidates (cell-order positions)
+        bx = np.empty((3, cap))             # their coordinates
+        shift = np.empty((3, cap))          # and their runs' shifts
+        bh = np.empty(cap)
+        d2 = np.empty(cap)
+        kept = np.empty(cap, np.bool_)
+        close = np.empty(cap, np.bool_)
+        runs = (runs0[c0], runs1[c1])
         for c2 in range(n2):
             cell = col * n2 + c2
+            if cell_start[cell] == cell_start[cell + 1]:
+                continue
+            M = 0
+            for r0 in range(2):
+                if runs[0][r0, 0] < 0:
+                    continue
+                for i0 in range(runs[0][r0, 0], runs[0][r0, 1] + 1):
+                    for r1 in range(2):
+                        if runs[1][r1, 0] < 0:
+                            continue
+                        for i1 in range(runs[1][r1, 0], runs[1][r1, 1] + 1):
+                            base = (i0 * n1 + i1) * n2
+                            for r2 in range(2):
+                                if runs2[c2, r2, 0] < 0:
+                                    continue
+                                for ib in range(cell_start[base + runs2[c2, r2, 0]],
+                                                cell_start[base + runs2[c2, r2, 1] + 1]):
+                                    cand[M] = ib
+                                    for k in range(3):
+                                        bx[k, M] = xs[ib, k]
+                                    shift[0, M] = shifts0[c0, r0]
+                                    shift[1, M] = shifts1[c1, r1]
+                                    shift[2, M] = shifts2[c2, r2]
+                                    bh[M] = hs[ib]
+                                    M += 1
             for ia in range(cell_start[cell], cell_start[cell + 1]):
-                xa0, xa1, xa2, ha = xs[ia, 0], xs[ia, 1], xs[ia, 2], hs[ia]
+                for k in range(3):
+                    xa, L, hk, bk, sk = xs[ia, k], size[k], half[k], bx[k], shift[k]
+                    if each[k]:
+                        for t in range(M):
+                            d = _separation(bk[t], xa, 0.0, True, L, hk)
+                            d2[t] = d * d if k == 0 else d2[t] + d * d
+                    elif k == 0:
+                        for t in range(M):
+                            d = (bk[t] - xa) - sk[t]
+                            d2[t] = d * d
+                    else:
+                        for t in range(M):
+                            d = (bk[t] - xa) - sk[t]
+                            d2[t] += d * d
+                ha = hs[ia]
+                for t in range(M):
+                    hm = max(ha, bh[t])
+                    rm, rn = factor * hm, near_factor * hm
+                    kept[t] = (d2[t] < rm * rm) & (cand[t] != ia)
+                    close[t] = d2[t] < rn * rn
+                # branch-free append: a slot is overwritten unless its pair is kept
                 na = 0
                 nn = 0
-                for r0 in range(2):
-                    if runs0[c0, r0, 0] < 0:
-                        continue
-                    s0 = shifts0[c0, r0]
-                    for i0 in range(runs0[c0, r0, 0], runs0[c0, r0, 1] + 1):
-                        for r1 in range(2):
-                            if runs1[c1, r1, 0] < 0:
-                                continue
-                            s1 = shifts1[c1, r1]
-                            for i1 in range(runs1[c1, r1, 0], runs1[c1, r1, 1] + 1):
-                                base = (i0 * n1 + i1) * n2
-                                for r2 in range(2):
-                                    if runs2[c2, r2, 0] < 0:
-                                        continue
-                                    s2 = shifts2[c2, r2]
-                                    for ib in range(cell_start[base + runs2[c2, r2, 0]],
-                                                    cell_start[base + runs2[c2, r2, 1] + 1]):
-                                        d = _separation(xs[ib, 0], xa0, s0, each[0], size[0], half[0])
-                                        d2 = d * d
-                                        d = _separation(xs[ib, 1], xa1, s1, each[1], size[1], half[1])
-                                        d2 += d * d
-                                        d = _separation(xs[ib, 2], xa2, s2, each[2], size[2], half[2])
-                                        d2 += d * d
-                                        if uniform:
-                                            rm, rn = rm_uniform, rn_uniform
-                                        else:
-                                            hm = max(ha, hs[ib])
-                                            rm, rn = factor * hm, near_factor * hm
-                                        # branch-free append: the slot is overwritten
-                                        # unless the pair is kept
-                                        kept = (d2 < rm * rm) & (ib != ia)
-                                        close = kept & (d2 < rn * rn)
-                                        found[min(na, K)] = ib
-                                        near[min(na, K)] = close
-                                        na += kept
-                                        nn += close
+                for t in range(M):
+                    found[min(na, K)] = cand[t]
+                    near[min(na, K)] = close[t]
+                    nn += kept[t] & close[t]
+                    na += kept[t]
                 a = order[ia]
                 j = 0
                 for first in (True, False):
@@ -250,6 +283,7 @@ def rows(x, h, box: Box, factor, K, n_threads, near_factor, out=None):
     idx, count, near_count = out
     numba.set_num_threads(max(1, min(n_threads, numba.config.NUMBA_NUM_THREADS)))
     _fill(xs, h[order], order.astype(np.int64), cell_start, ncell, runs[0], runs[1], runs[2],
-          shifts[0], shifts[1], shifts[2], each, size, float(factor), float(near_factor),
-          bool(h.max() == h.min()), int(K), n, idx, count, near_count)
+          shifts[0], shifts[1], shifts[2], each, size, float(factor), float(near_factor), int(K), n,
+          int(np.diff(cell_start).max(initial=0)) * _stencil_width(runs[0]) * _stencil_width(runs[1])
+          * _stencil_width(runs[2]) + 1, idx, count, near_count)
     return idx, count, near_count
