@@ -44,10 +44,10 @@ the number of threads.  Rows with more than K partners keep the first K (``count
 holds the true number, so the caller's overflow check sees it).
 
 Measured on the 2-core development machine, the 3D Orszag-Tang close-packed slab at
-nx = 64 (113,664 particles, 86 partners per row): 1.3–1.5 µs per particle per build (1.7–1.9
-before the stencil's candidates were copied per cell and tested in vectorised loops)
-(2.6–3.1 with a minimum-image test per candidate) against 10–13 µs for the threaded k-d
-tree search, the same pair sets.  The first call
+nx = 64 (113,664 particles, 86 partners per row): 1.3–1.5 µs per particle per build
+(1.7–1.9 when the candidates were tested inside the runs' nested loops, 2.6–3.1 with a
+minimum-image test per candidate) against 10–13 µs for the threaded k-d tree search, the
+same pair sets.  The first call
 in a fresh environment compiles the kernel (a few seconds); numba caches it on disk.
 """
 from __future__ import annotations
