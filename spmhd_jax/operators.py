@@ -57,15 +57,17 @@ def gather(arr, j):
     ``j`` must lie in [0, N): ``neighbour_loop``'s ``nb.j`` always does (padding is
     replaced by the particle itself), so the gather is told so (``promise_in_bounds``)
     and XLA does no masking (11 % of the force pass: a fill-mode gather adds a bounds
-    mask and a select per gathered value).
+    mask and a select per gathered value), nor wraps negative indices
+    (``wrap_negative_indices=False``: XLA repeats the index arithmetic in every gather's
+    fusion, so the wrap's compare, add and select cost per gathered value; measured 4 %
+    of the float32 step, 3 % of the float64 one, the same bits).
     Scalars are (N,); vectors are passed component-major, (c, N), and gathered one
     component at a time: XLA on CPU gathers and vectorises 1D arrays several times
     faster than rows of an (N, c) array (measured 12.6 vs 3.7 ns per pair for the
     pair geometry alone).
     """
-    if arr.ndim == 1:
-        return arr.at[j].get(mode="promise_in_bounds")
-    return jnp.stack([a.at[j].get(mode="promise_in_bounds") for a in arr])
+    take = lambda a: a.at[j].get(mode="promise_in_bounds", wrap_negative_indices=False)
+    return take(arr) if arr.ndim == 1 else jnp.stack([take(a) for a in arr])
 
 
 def neighbour_loop(x, idx, box: Box, body, carry):
