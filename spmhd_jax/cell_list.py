@@ -166,16 +166,18 @@ def _fill(xs, hs, order, cell_start, ncell, runs0, runs1, runs2, shifts0, shifts
     contiguous buffers with their runs' shifts; each particle of the cell then tests them
     all in loops without a branch that depends on the candidate (vectorised; 25 % faster
     than testing them in the runs' nested loops), one axis at a time so that the squares
-    are summed in the same order as ``neighbours._pair_distance_squared``.  A row holds its
-    near partners first, then the others, each group in the order visited."""
+    are summed in the same order as ``neighbours._pair_distance_squared``.  The partners
+    are appended to a near and a far list, and a row is the near list, then the far one,
+    each in the order visited (a row with more than K partners: the first K visited, near
+    ones first)."""
     n0, n1, n2 = ncell[0], ncell[1], ncell[2]
     half = 0.5 * size
     for col in numba.prange(n0 * n1):
         c0 = col // n1
         c1 = col - c0 * n1
-        found = np.empty(K + 1, np.int64)   # cell-order positions of the partners
-        near = np.empty(K + 1, np.bool_)    # and whether each is near
-        cand = np.empty(cap, np.int64)      # the stencil's candidates (cell-order positions)
+        fnear = np.empty(K + 1, np.int64)   # the near partners (particle indices)
+        ffar = np.empty(K + 1, np.int64)    # and the others
+        cand = np.empty(cap, np.int64)      # the stencil's candidates (particle indices)
         bx = np.empty((3, cap))             # their coordinates
         shift = np.empty((3, cap))          # and their runs' shifts
         bh = np.empty(cap)
@@ -202,7 +204,7 @@ def _fill(xs, hs, order, cell_start, ncell, runs0, runs1, runs2, shifts0, shifts
                                     continue
                                 for ib in range(cell_start[base + runs2[c2, r2, 0]],
                                                 cell_start[base + runs2[c2, r2, 1] + 1]):
-                                    cand[M] = ib
+                                    cand[M] = order[ib]
                                     for k in range(3):
                                         bx[k, M] = xs[ib, k]
                                     shift[0, M] = shifts0[c0, r0]
@@ -226,28 +228,41 @@ def _fill(xs, hs, order, cell_start, ncell, runs0, runs1, runs2, shifts0, shifts
                             d = (bk[t] - xa) - sk[t]
                             d2[t] += d * d
                 ha = hs[ia]
+                a = order[ia]
                 for t in range(M):
                     hm = max(ha, bh[t])
                     rm, rn = factor * hm, near_factor * hm
-                    kept[t] = (d2[t] < rm * rm) & (cand[t] != ia)
+                    kept[t] = (d2[t] < rm * rm) & (cand[t] != a)
                     close[t] = d2[t] < rn * rn
-                # branch-free append: a slot is overwritten unless its pair is kept
-                na = 0
+                # branch-free appends to the near and the far list: a slot is
+                # overwritten unless its pair joins that list
                 nn = 0
+                nf = 0
                 for t in range(M):
-                    found[min(na, K)] = cand[t]
-                    near[min(na, K)] = close[t]
+                    fnear[min(nn, K)] = cand[t]
+                    ffar[min(nf, K)] = cand[t]
                     nn += kept[t] & close[t]
-                    na += kept[t]
-                a = order[ia]
-                j = 0
-                for first in (True, False):
-                    for t in range(min(na, K)):
-                        if near[t] == first:
-                            idx[a, j] = order[found[t]]
-                            j += 1
-                for j in range(na, K):
-                    idx[a, j] = pad
+                    nf += kept[t] & ~close[t]
+                na = nn + nf
+                if na <= K:
+                    for j in range(nn):
+                        idx[a, j] = fnear[j]
+                    for j in range(nf):
+                        idx[a, nn + j] = ffar[j]
+                    for j in range(na, K):
+                        idx[a, j] = pad
+                else:   # overflow: the first K partners visited, near ones first
+                    j = 0
+                    for first in (True, False):
+                        listed = 0
+                        for t in range(M):
+                            if kept[t]:
+                                if listed == K:
+                                    break
+                                listed += 1
+                                if close[t] == first:
+                                    idx[a, j] = cand[t]
+                                    j += 1
                 count[a] = na
                 near_count[a] = nn
 

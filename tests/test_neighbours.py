@@ -541,7 +541,7 @@ def test_cell_list_matches_the_tree_truncates_and_does_not_depend_on_threads():
     """On a jittered 3D lattice (uniform h: the radius of every pair is f max h) the cell
     list and the threaded k-d tree give the same sets and counts; 1 and 2 threads give the
     same rows bit for bit; with K below the largest count the counts stay true and each
-    truncated row holds K entries of the full row."""
+    truncated row holds K entries of the full row, its near ones first."""
     from spmhd_jax import neighbours as nbm
 
     box = Box((0.0,) * 3, (1.0,) * 3, (True,) * 3)
@@ -564,6 +564,8 @@ def test_cell_list_matches_the_tree_truncates_and_does_not_depend_on_threads():
     assert over.size > 0
     for a in over[:200]:
         assert np.all(short[a] < len(x)) and set(short[a]) <= set(idx[a][idx[a] < len(x)])
+        is_near = np.isin(short[a], idx[a][:near[a]])
+        assert not np.any(np.diff(is_near.astype(int)) > 0), a   # no near entry after a far one
 
 
 def test_native_search_uses_the_tree_where_the_cell_list_would_be_wasteful():
