@@ -2,7 +2,7 @@
 
     python -m benchmarks.cost [--scene ot|box] [--sizes 32 64 128] [--layers 24]
                               [--lattice close_packed|cubic] [--physics mhd hydro]
-                              [--dtype float64 float32] [--steps 20] [--cache]
+                              [--dtype float64 float32] [--steps 20] [--repeats 3] [--cache]
 
 Scenes.  ``ot`` (default): the 3D Orszag-Tang slab of review §5.1.1 at t = 0, nx
 particles along x, ``--layers`` layers in z, on a close-packed lattice (24 layers:
@@ -20,7 +20,9 @@ Each case runs in a fresh subprocess (so its peak memory is its own) and reports
   one fresh JAX persistent compilation cache directory and the second compile time is
   the cached one,
 - wall and process-CPU ns per particle per step over ``--steps`` steps (the chunk compiled
-  as ``integrate.run`` runs it, ``advance_in_place``),
+  as ``integrate.run`` runs it, ``advance_in_place``): the fastest of ``--repeats``
+  consecutive chunks, and the median wall time (a shared machine's speed can vary by 2×
+  between minutes; the minimum is the machine's cost of the step),
 - neighbour-list rebuilds per step and the share of one step that one rebuild, the
   density/h solve and the rates take (each jitted alone, so the shares add up to about,
   not exactly, 1 with rebuilds amortised); the solve and the rates on the row prefixes
@@ -85,7 +87,7 @@ def _scene(kind: str, n: int, layers: int, lattice: str, with_mhd: bool, dtype: 
 
 
 def measure(kind: str, n: int, layers: int, lattice: str, steps: int, dtype: str, with_mhd: bool,
-            skin: float | None = None) -> dict:
+            skin: float | None = None, repeats: int = 1) -> dict:
     import jax
     import jax.numpy as jnp
 
@@ -128,10 +130,25 @@ def measure(kind: str, n: int, layers: int, lattice: str, steps: int, dtype: str
         carry, compiled = reallocated(out)
     if out is None:
         raise RuntimeError("benchmark run failed: the warm-up overflowed its neighbour list 6 times")
-    peak_kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss   # the run's, before the shares' programs
     done = int(out.n_steps) - steps0
     if int(out.status.code) != 0 or done != steps:
         raise RuntimeError(f"benchmark run failed: {out.status.message} after {done} steps")
+    peak_kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss   # the run's, before the shares' programs
+    chunks = [(wall, cpu, int(out.n_builds) - builds0)]
+    for _ in range(repeats - 1):
+        # further chunks, each from a copy of the last good one's end (a chunk that cannot
+        # run through, e.g. one whose rows overflow, ends the repeats)
+        steps1, builds1 = int(out.n_steps), int(out.n_builds)
+        start = jax.block_until_ready(jax.tree.map(lambda a: jnp.array(a, copy=True) if isinstance(a, jax.Array) else a, out))
+        c0, w0 = time.process_time(), time.perf_counter()
+        nxt = jax.block_until_ready(compiled(start, params, t_end, 0.0))
+        wall1, cpu1 = time.perf_counter() - w0, time.process_time() - c0
+        if int(nxt.status.code) != 0 or int(nxt.n_steps) - steps1 != steps:
+            break
+        out = nxt
+        chunks.append((wall1, cpu1, int(nxt.n_builds) - builds1))
+    walls = sorted(c[0] for c in chunks)
+    wall, cpu, _ = min(chunks)
 
     s, nl = out.state, out.nl
     search = integrate.neighbour_search(config)
@@ -154,7 +171,8 @@ def measure(kind: str, n: int, layers: int, lattice: str, steps: int, dtype: str
         scene=kind, lattice=lattice if kind == "ot" else "cubic", layers=layers if kind == "ot" else n,
         skin=config.neighbour_skin, n=n, particles=npart, dtype=dtype, physics="mhd" if with_mhd else "hydro", steps=steps,
         capacity=nl.capacity, mean_prefix=float(jnp.mean(length)), mean_neighbours=float(jnp.mean(nl.count)), h_iterations_last=int(dens.n_iter),
-        rebuilds_per_step=(int(out.n_builds) - builds0) / steps,
+        rebuilds_per_step=sum(c[2] for c in chunks) / (steps * len(chunks)), chunks_timed=len(chunks),
+        wall_ns_per_particle_step_median=1e9 * walls[len(walls) // 2] / steps / s.n,
         prepare_s=prepare_s, compile_s=compile_s,
         wall_ns_per_particle_step=1e9 * per_step / npart,
         cpu_ns_per_particle_step=1e9 * cpu / steps / npart,
@@ -168,7 +186,7 @@ def measure(kind: str, n: int, layers: int, lattice: str, steps: int, dtype: str
 def _run_case(args, n, physics, dtype, cache_dir=None):
     cmd = [sys.executable, "-m", "benchmarks.cost", "--one", str(n), "--scene", args.scene,
            "--layers", str(args.layers), "--lattice", args.lattice, "--steps", str(args.steps),
-           "--dtype", dtype, "--physics", physics] + ([] if args.skin is None else ["--skin", str(args.skin)])
+           "--dtype", dtype, "--physics", physics, "--repeats", str(args.repeats)] + ([] if args.skin is None else ["--skin", str(args.skin)])
     env = dict(os.environ)
     if cache_dir is not None:
         env.update(JAX_COMPILATION_CACHE_DIR=str(cache_dir), JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0",
@@ -189,6 +207,7 @@ def main(argv=None):
     ap.add_argument("--physics", nargs="+", choices=("mhd", "hydro"), default=["mhd", "hydro"])
     ap.add_argument("--dtype", nargs="+", choices=("float64", "float32"), default=["float64"])
     ap.add_argument("--steps", type=int, default=20)
+    ap.add_argument("--repeats", type=int, default=3, help="timed chunks of --steps steps (the fastest is reported)")
     ap.add_argument("--skin", type=float, help="neighbour-list skin (default: Config's)")
     ap.add_argument("--cache", action="store_true", help="also time the compile from a persistent cache")
     ap.add_argument("--one", type=int, help=argparse.SUPPRESS)  # internal: measure one case in-process
@@ -199,7 +218,7 @@ def main(argv=None):
         if os.environ.get("JAX_COMPILATION_CACHE_DIR"):
             jax.config.update("jax_compilation_cache_dir", os.environ["JAX_COMPILATION_CACHE_DIR"])
         print(json.dumps(measure(args.scene, args.one, args.layers, args.lattice, args.steps,
-                                 args.dtype[0], args.physics[0] == "mhd", args.skin)))
+                                 args.dtype[0], args.physics[0] == "mhd", args.skin, args.repeats)))
         return 0
     rows = []
     for physics in args.physics:
@@ -222,12 +241,13 @@ def main(argv=None):
 def _print_row(r, header):
     if header:
         print(f"{'scene':>5} {'lattice':>12} {'physics':>7} {'n':>4} {'N':>7} {'dtype':>7} {'K':>4} {'nbrs':>5} {'pref':>5} "
-              f"{'compile s':>9} {'cached s':>8} {'wall ns/p/st':>12} {'cpu ns/p/st':>11} {'reb/st':>6} "
+              f"{'compile s':>9} {'cached s':>8} {'wall ns/p/st':>12} {'median':>6} {'cpu ns/p/st':>11} {'reb/st':>6} "
               f"{'nbr':>5} {'dens':>5} {'rates':>5} {'kB/p':>6} {'run kB/p':>8}")
     cached = "-" if r["compile_cached_s"] is None else f"{r['compile_cached_s']:.1f}"
     print(f"{r['scene']:>5} {r['lattice']:>12} {r['physics']:>7} {r['n']:>4} {r['particles']:>7} {r['dtype']:>7} "
           f"{r['capacity']:>4} {r['mean_neighbours']:>5.1f} {r['mean_prefix']:>5.1f} {r['compile_cold_s']:>9.1f} {cached:>8} "
-          f"{r['wall_ns_per_particle_step']:>12.0f} {r['cpu_ns_per_particle_step']:>11.0f} "
+          f"{r['wall_ns_per_particle_step']:>12.0f} {r['wall_ns_per_particle_step_median']:>6.0f} "
+          f"{r['cpu_ns_per_particle_step']:>11.0f} "
           f"{r['rebuilds_per_step']:>6.2f} {r['share_neighbour_build']:>5.2f} {r['share_density']:>5.2f} "
           f"{r['share_rates']:>5.2f} {r['peak_rss_kb_per_particle']:>6.1f} {r['run_rss_kb_per_particle']:>8.1f}",
           flush=True)

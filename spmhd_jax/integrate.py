@@ -190,11 +190,12 @@ def locate(x, h_guess, m, nl: NeighbourList, config: Config, params: Params, bat
     return nl, search.support_prefix(xs, h_solved, nl), dens, stale, rebuild
 
 
-def sts_cycle(w, u, dt, dens, m, x, nl_idx, config: Config, params: Params):
+def sts_cycle(w, u, dt, dens, m, x, nl_idx, config: Config, params: Params, length=None):
     """One super-time-stepping cycle (Alexiades et al. 1996) of the Ohmic and ambipolar
     terms over ``dt`` at fixed positions and density: N ≤ Config.sts_substeps forward-Euler
     sub-steps τ_j (``physics.nonideal``) of the field variable ``w`` (B/ρ or B) and of u
     (the heating; u is unchanged with the isothermal EOS).  Returns (w, u, N).
+    ``length``: the rows' support prefixes (``locate``), or None for the whole rows.
     Traceable and differentiable (a static loop of Config.sts_substeps slots, the unused
     ones skipped by ``lax.cond``)."""
     adiabatic = config.eos == "adiabatic"
@@ -207,7 +208,7 @@ def sts_cycle(w, u, dt, dens, m, x, nl_idx, config: Config, params: Params):
         def go(wu):
             w, u = wu
             fluid = fluid_state(u, w, dens, config, params)
-            dB, du = nonideal_diffusion_rates(u, m, x, nl_idx, fluid, config, params)
+            dB, du = nonideal_diffusion_rates(u, m, x, nl_idx, fluid, config, params, length)
             # in the state's precision (the sub-step formula's integer arithmetic is float64)
             tau = nonideal.sts_substep(j + 1, n, dt_e, config.sts_nu).astype(w.dtype)
             w = w + tau * mhd.to_evolved(dB, dens.rho, config.induction)  # dB/ρ at fixed ρ for B/ρ
@@ -230,7 +231,7 @@ def evaluate(x, v, u, alpha, alpha_B, field, psi, h_guess, m, nl: NeighbourList,
     """
     nl, length, dens, stale, rebuild = locate(x, h_guess, m, nl, config, params, batch_axis)
     if config.potential_field:
-        B = potential_field(field, m, x, nl.idx, dens, config)
+        B = potential_field(field, m, x, nl.idx, dens, config, length)
         fluid = fluid_state(u, None, dens, config, params, B=B)
         rates = compute_rates(v, u, alpha, alpha_B, psi, m, x, nl.idx, fluid, config, params, potential=field,
                               length=length)
@@ -309,19 +310,19 @@ def step(carry: Carry, params: Params, config: Config, t_end, dt_min, batch_axis
 
     if config.sts_substeps > 0:   # K(Δt/2) · drift · D(Δt) · K(Δt/2): module docstring
         nl, length, dens, stale, rebuilt = locate(x_new, h_guess, s.m, carry.nl, config, params, batch_axis)
-        w_half, u_half, n_sub = sts_cycle(w_half, u_half, dt, dens, s.m, x_new, nl.idx, config, params)
+        w_half, u_half, n_sub = sts_cycle(w_half, u_half, dt, dens, s.m, x_new, nl.idx, config, params, length)
         w_pred, u_pred = w_half + 0.5 * dt * r.dwdt, u_half + 0.5 * dt * r.dudt
         fluid = fluid_state(u_pred, w_pred, dens, config, params)
         rates = compute_rates(v_pred, u_pred, al_pred, aB_pred, psi_pred, s.m, x_new, nl.idx, fluid, config,
                               params, length=length)
     else:
-        nl, _, dens, fluid, rates, stale, rebuilt = evaluate(x_new, v_pred, u_pred, al_pred, aB_pred, w_pred,
+        nl, length, dens, fluid, rates, stale, rebuilt = evaluate(x_new, v_pred, u_pred, al_pred, aB_pred, w_pred,
                                                              psi_pred, h_guess, s.m, carry.nl, config, params,
                                                              batch_axis=batch_axis)
         n_sub = 0
     w_new = w_half + 0.5 * dt * rates.dwdt
     if config.potential_field:   # the field of the corrected potentials: one more pass
-        B_new = potential_field(w_new, s.m, x_new, nl.idx, dens, config)
+        B_new = potential_field(w_new, s.m, x_new, nl.idx, dens, config, length)
         s = eqx.tree_at(lambda q: q.potential, s, w_new)
     else:
         B_new = mhd.to_physical(w_new, dens.rho, config.induction)

@@ -1,6 +1,6 @@
 """The one pair-loop pattern every physics term uses.
 
-Neighbours come as dense rows ``idx`` (N, K), padded with N.  ``neighbour_loop``
+Neighbours come as dense rows ``idx`` (N, K), padded with N.  ``blocked_neighbour_loop``
 visits the K neighbour *slots* in turn: at slot k every particle a meets its k-th
 neighbour b = idx[a, k], and the body sees (N,)-vectors of a-side and b-side values
 and the pair geometry ``Neighbour`` (minimum-image ``dx = x_a - x_b``, ``r``, ``r̂``).
@@ -10,9 +10,10 @@ autodiff); ``valid`` marks the real pairs for the terms that do not vanish at r 
 (kernel sums, maxima).  Physics modules express pair terms on these vectors; they
 never re-implement gathering, masking or periodic wrapping.
 
-The hot passes (forces, density) use ``blocked_neighbour_loop``, the
-same slot loop over blocks of particles whose a-side values the body receives cut to the
-block, so that a block's intermediates stay in cache.
+It does so block by block: the slots of a block of particles, whose a-side values the
+body receives cut to the block, so that a block's intermediates stay in cache.  Every pass
+uses it (forces, density, the field's potentials, non-ideal MHD, the Tricco-Price α_B
+gradient, the projection).
 
 Why slots and not (N, K) arrays: XLA on CPU turns several gathers fused into one
 (N, K) expression into slow scalar code (measured ~50 ns per pair for 8 gathered
@@ -54,7 +55,7 @@ def safe_sqrt(x):
 def gather(arr, j):
     """``arr[..., j]``: the neighbours' values of a per-particle array.
 
-    ``j`` must lie in [0, N): ``neighbour_loop``'s ``nb.j`` always does (padding is
+    ``j`` must lie in [0, N): the pair loop's ``nb.j`` always does (padding is
     replaced by the particle itself), so the gather is told so (``promise_in_bounds``)
     and XLA does no masking (11 % of the force pass: a fill-mode gather adds a bounds
     mask and a select per gathered value), nor wraps negative indices
@@ -68,27 +69,6 @@ def gather(arr, j):
     """
     take = lambda a: a.at[j].get(mode="promise_in_bounds", wrap_negative_indices=False)
     return take(arr) if arr.ndim == 1 else jnp.stack([take(a) for a in arr])
-
-
-def neighbour_loop(x, idx, box: Box, body, carry):
-    """``carry = body(carry, nb)`` for each of the K neighbour slots of ``idx``.
-
-    ``x`` is (N, d); inside the loop vectors are component-major (d, N).  ``idx`` is
-    (N, K): the loop visits the rows slot by slot, so it transposes them first (11 ms for
-    27,648 × 110 int32 indices, once per call; ``blocked_neighbour_loop`` transposes
-    block by block).
-
-    A slot that is padding in every row is skipped (``lax.cond``): the capacity is
-    chosen above the largest count (``NeighbourSearch.allocate``'s margin), so the last
-    slots are padding until some row grows into them (3D Orszag-Tang slab at t = 0: 56 of
-    the 73 support slots used, the force pass 7.3 -> 4.0 µs per particle), and padding adds
-    exact zeros, so skipping it changes no sum.  Under ``vmap`` with batched rows the
-    cond becomes a select and every slot is visited, as without the test.
-    """
-    idx_t = idx.T  # (K, N): each slot a contiguous vector
-    n = idx_t.shape[1]
-    x_t = x.T
-    return _slot_loop(x_t, x_t, idx_t, jnp.arange(n, dtype=idx.dtype), n, box, body, carry)
 
 
 def _pair(x_t_a, x_t, col, a_index, n, box: Box):
@@ -136,19 +116,21 @@ BLOCK = 6000
 
 
 def blocked_neighbour_loop(x, idx, box: Box, body, carry, a_side, *, block=None, length=None):
-    """``neighbour_loop`` over blocks of ``block`` particles: the slots of one block are all
-    visited before the next block starts, so the block's accumulators and intermediates
-    stay in cache (``neighbour_loop`` streams every (N,) intermediate through memory once
-    per slot: its cost per pair grows with N, 85 -> 176 ns per particle-slot for the MHD
-    rates from 6,912 to 113,664 particles).
+    """``carry = body(carry, nb, a)`` for each of the K neighbour slots of ``idx``, over
+    blocks of ``block`` particles: the slots of one block are all visited before the next
+    block starts, so the block's accumulators and intermediates stay in cache (a slot loop
+    over all N particles at once streams every (N,) intermediate through memory once per
+    slot: its cost per pair grew with N, 85 -> 176 ns per particle-slot for the MHD rates
+    from 6,912 to 113,664 particles).  ``x`` is (N, d); inside the loop vectors are
+    component-major (d, N).
 
     ``body(carry, nb, a)``: ``a`` is the pytree ``a_side`` of per-particle arrays (last
     axis N) cut to the block, the a-side values; the neighbours' values are gathered from
-    the full arrays with ``nb.j`` (global indices), as in ``neighbour_loop``.  ``carry``
+    the full arrays with ``nb.j`` (global indices).  ``carry``
     leaves have N as their last axis and are cut and reassembled the same way.  The last
     block is shifted back to end at N (it overlaps the one before; its particles are
     computed again, with the same inputs, and written last), so every block has the same
-    shape.  One block (``neighbour_loop`` with a-side arrays) when N ≤ ``block``
+    shape.  One block when N ≤ ``block``
     (default ``BLOCK``; a power of two is slower, measured: cache-set aliasing of the
     block's arrays).  The sums are the same for any block size to rounding: a particle's
     slots are visited in the same order with the same operations (XLA's code for another
@@ -158,6 +140,14 @@ def blocked_neighbour_loop(x, idx, box: Box, body, carry, a_side, *, block=None,
     visited (the later ones are treated as padding), and a block's slots from its longest
     prefix on are skipped without looking at them: the rows cut to a prefix that holds
     every pair the body needs (``NeighbourSearch.support_prefix``).
+
+    A slot that is padding in every row of a block (or past every prefix) is skipped
+    (``lax.cond``): the capacity is chosen above the largest count
+    (``NeighbourSearch.allocate``'s margin), so the last slots are padding until some row
+    grows into them (3D Orszag-Tang slab at t = 0: 56 of the 73 support slots used, the
+    force pass 7.3 -> 4.0 µs per particle), and padding adds exact zeros, so skipping it
+    changes no sum.  Under ``vmap`` with batched rows the cond becomes a select and every
+    slot is visited, as without the test.
     """
     n = idx.shape[0]
     x_t = x.T

@@ -74,7 +74,7 @@ from jax.scipy.sparse.linalg import cg
 from . import integrate
 from .config import Config, Params
 from .neighbours import NeighbourList
-from .operators import dot, gather, neighbour_loop
+from .operators import blocked_neighbour_loop, dot, gather
 from .physics import mhd
 from .rates import Fluid, fluid_state
 from .state import State
@@ -107,10 +107,11 @@ def difference_divergence(B_t, m, x, nl_idx, fluid: Fluid, config: Config):
     (d, N) (the sum ``compute_rates`` stores as ``Rates.divB``)."""
     d, kernel = config.ndim, config.kernel_fn
 
-    def body(c, nb):
-        return c + gather(m, nb.j) * dot(B_t - gather(B_t, nb.j), nb.rhat) * kernel.dw_dr(nb.r, fluid.h, d)
+    def body(c, nb, a):   # a: the block's own values (operators.blocked_neighbour_loop)
+        return c + gather(m, nb.j) * dot(a["B"] - gather(B_t, nb.j), nb.rhat) * kernel.dw_dr(nb.r, a["h"], d)
 
-    return -neighbour_loop(x, nl_idx, config.box, body, jnp.zeros_like(m)) / (fluid.omega * fluid.rho)
+    c = blocked_neighbour_loop(x, nl_idx, config.box, body, jnp.zeros_like(m), dict(h=fluid.h, B=B_t))
+    return -c / (fluid.omega * fluid.rho)
 
 
 def symmetric_gradient(phi, m, x, nl_idx, fluid: Fluid, config: Config):
@@ -120,11 +121,12 @@ def symmetric_gradient(phi, m, x, nl_idx, fluid: Fluid, config: Config):
     h, rho = fluid.h, fluid.rho
     q = phi / (fluid.omega * rho * rho)
 
-    def body(c, nb):
-        g = lambda a: gather(a, nb.j)
-        return c + (g(m) * (q * kernel.dw_dr(nb.r, h, d) + g(q) * kernel.dw_dr(nb.r, g(h), d))) * nb.rhat
+    def body(c, nb, a):
+        g = lambda arr: gather(arr, nb.j)
+        return c + (g(m) * (a["q"] * kernel.dw_dr(nb.r, a["h"], d) + g(q) * kernel.dw_dr(nb.r, g(h), d))) * nb.rhat
 
-    return rho * neighbour_loop(x, nl_idx, config.box, body, jnp.zeros((d,) + m.shape, m.dtype))
+    return rho * blocked_neighbour_loop(x, nl_idx, config.box, body, jnp.zeros((d,) + m.shape, m.dtype),
+                                        dict(h=h, q=q))
 
 
 def laplacian(phi, m, x, nl_idx, fluid: Fluid, config: Config):

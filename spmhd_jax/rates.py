@@ -1,6 +1,6 @@
 """Assembles d/dt of every evolved quantity from the terms the Config enables.
 
-One pass over the neighbour slots (``operators.neighbour_loop``) computes
+One pass over the neighbour slots (``operators.blocked_neighbour_loop``) computes
 everything: the kernel gradients at h_a and h_b are evaluated once per pair and
 shared by the pressure and magnetic forces, viscosity, conductivity, the induction
 equation, resistivity, cleaning, ∇·v, ∇·B and the signal speed.  Physics formulas
@@ -13,7 +13,7 @@ import jax.numpy as jnp
 
 from .config import Config, Params
 from .density import Density
-from .operators import blocked_neighbour_loop, dot, gather, neighbour_loop, safe_sqrt
+from .operators import blocked_neighbour_loop, dot, gather, safe_sqrt
 from .physics import conductivity, hydro, mhd, nonideal, potentials, viscosity
 from .physics.eos import pressure_and_sound_speed
 
@@ -62,88 +62,97 @@ def fluid_state(u, w, dens: Density, config: Config, params: Params, B=None) -> 
     return Fluid(h=dens.h, rho=dens.rho, omega=dens.omega, P=P, cs=cs, vfast=vfast, B=B, c_h=c_h)
 
 
-def field_gradient_norm(m, x, nl_idx, fluid: Fluid, config: Config):
+# The passes below, like ``compute_rates``, run block by block (``blocked_neighbour_loop``:
+# the a-side values come cut to the block as ``a``) over the rows' prefixes ``length``
+# when given (``NeighbourSearch.support_prefix``; every term vanishes outside the kernel
+# supports, so the sums equal those over the whole rows), else over the whole rows.
+
+def field_gradient_norm(m, x, nl_idx, fluid: Fluid, config: Config, length=None):
     """|∇B|_a, the Frobenius norm of the difference estimate
     (∂_j B^i)_a = -(1/(Ω_a ρ_a)) Σ_b m_b B^i_ab r̂^j_ab F_ab(h_a) (a separate pass: the
     Tricco & Price 2013 α_B must be known before the resistivity pair terms)."""
     d, kernel = config.ndim, config.kernel_fn
     B_t = fluid.B.T
 
-    def body(G, nb):
-        w = gather(m, nb.j) * kernel.dw_dr(nb.r, fluid.h, d)
-        B_ab = B_t - gather(B_t, nb.j)
+    def body(G, nb, a):
+        w = gather(m, nb.j) * kernel.dw_dr(nb.r, a["h"], d)
+        B_ab = a["B"] - gather(B_t, nb.j)
         return G + jnp.stack([B_ab[i] * nb.rhat[j] * w for i in range(3) for j in range(d)])
 
-    G = neighbour_loop(x, nl_idx, config.box, body, jnp.zeros((3 * d,) + m.shape, m.dtype))
+    G = blocked_neighbour_loop(x, nl_idx, config.box, body, jnp.zeros((3 * d,) + m.shape, m.dtype),
+                               dict(h=fluid.h, B=B_t), length=length)
     return safe_sqrt(jnp.sum(G * G, axis=0)) / (fluid.omega * fluid.rho)
 
 
-def difference_curl(m, x, nl_idx, h, omega, rho, V_t, config: Config):
+def difference_curl(m, x, nl_idx, h, omega, rho, V_t, config: Config, length=None):
     """(∇×V)_a = (1/(Ω_a ρ_a)) Σ_b m_b (V_a - V_b) × r̂_ab F_ab(h_a) of a component-major
     (3, N) vector field, as (3, N): one neighbour pass."""
     d, kernel = config.ndim, config.kernel_fn
 
-    def body(C, nb):
-        w = gather(m, nb.j) * kernel.dw_dr(nb.r, h, d)
-        return C + w * mhd.cross(V_t - gather(V_t, nb.j), mhd.pad3(nb.rhat))
+    def body(C, nb, a):
+        w = gather(m, nb.j) * kernel.dw_dr(nb.r, a["h"], d)
+        return C + w * mhd.cross(a["V"] - gather(V_t, nb.j), mhd.pad3(nb.rhat))
 
-    C = neighbour_loop(x, nl_idx, config.box, body, jnp.zeros((3,) + m.shape, m.dtype))
+    C = blocked_neighbour_loop(x, nl_idx, config.box, body, jnp.zeros((3,) + m.shape, m.dtype),
+                               dict(h=h, V=V_t), length=length)
     return C / (omega * rho)
 
 
-def current_density(m, x, nl_idx, fluid: Fluid, config: Config, mu0):
+def current_density(m, x, nl_idx, fluid: Fluid, config: Config, mu0, length=None):
     """J_a = (∇×B)_a/μ0 by the difference curl, component-major (3, N) (a separate pass,
     compiled only for non-ideal MHD: the outer symmetric curl needs J of the neighbours;
     ``physics.nonideal``)."""
-    return difference_curl(m, x, nl_idx, fluid.h, fluid.omega, fluid.rho, fluid.B.T, config) / mu0
+    return difference_curl(m, x, nl_idx, fluid.h, fluid.omega, fluid.rho, fluid.B.T, config, length) / mu0
 
 
-def potential_field(potential, m, x, nl_idx, dens: Density, config: Config):
+def potential_field(potential, m, x, nl_idx, dens: Density, config: Config, length=None):
     """B (N, 3) from ``State.potential`` at the solved density (``physics.potentials``):
     ∇α_E × ∇β_E by difference gradients (with the linear backgrounds), or ∇×A by the
     difference curl.  One neighbour pass."""
     P_t = potential.T
     if config.induction == "vector_potential":
-        return difference_curl(m, x, nl_idx, dens.h, dens.omega, dens.rho, P_t, config).T
+        return difference_curl(m, x, nl_idx, dens.h, dens.omega, dens.rho, P_t, config, length).T
     d, kernel = config.ndim, config.kernel_fn
     G = config.euler_background
 
-    def body(grad, nb):
-        w = gather(m, nb.j) * kernel.dw_dr(nb.r, dens.h, d)
-        diff = potentials.potential_differences(P_t, gather(P_t, nb.j), nb.dx, G, d)   # (2, N)
+    def body(grad, nb, a):
+        w = gather(m, nb.j) * kernel.dw_dr(nb.r, a["h"], d)
+        diff = potentials.potential_differences(a["P"], gather(P_t, nb.j), nb.dx, G, d)   # (2, N)
         return grad + w * diff[:, None, :] * nb.rhat[None]
 
-    grad = neighbour_loop(x, nl_idx, config.box, body, jnp.zeros((2, d) + m.shape, m.dtype))
+    grad = blocked_neighbour_loop(x, nl_idx, config.box, body, jnp.zeros((2, d) + m.shape, m.dtype),
+                                  dict(h=dens.h, P=P_t), length=length)
     grad = -grad / (dens.omega * dens.rho)
     return potentials.euler_field(grad, G, d).T
 
 
-def symmetric_curl(m, x, nl_idx, fluid: Fluid, E_t, config: Config):
+def symmetric_curl(m, x, nl_idx, fluid: Fluid, E_t, config: Config, length=None):
     """(∇×E)_a = ρ_a Σ_b m_b r̂_ab × [E_a F_ab(h_a)/(Ω_a ρ_a²) + E_b F_ab(h_b)/(Ω_b ρ_b²)], (3, N)
     (the pass of the super-time-stepping sub-steps; ``compute_rates`` adds the same pair
     term inside its main loop)."""
     d, kernel = config.ndim, config.kernel_fn
     h, om, rho = fluid.h, fluid.omega, fluid.rho
 
-    def body(C, nb):
-        g = lambda a: gather(a, nb.j)
-        ca = kernel.dw_dr(nb.r, h, d) / (om * rho * rho)
+    def body(C, nb, a):
+        g = lambda arr: gather(arr, nb.j)
+        ca = kernel.dw_dr(nb.r, a["h"], d) / (a["om"] * a["rho"] * a["rho"])
         cb = kernel.dw_dr(nb.r, g(h), d) / (g(om) * g(rho) * g(rho))
-        return C + g(m) * mhd.cross(mhd.pad3(nb.rhat), E_t * ca + g(E_t) * cb)
+        return C + g(m) * mhd.cross(mhd.pad3(nb.rhat), a["E"] * ca + g(E_t) * cb)
 
-    return rho * neighbour_loop(x, nl_idx, config.box, body, jnp.zeros((3,) + m.shape, m.dtype))
+    return rho * blocked_neighbour_loop(x, nl_idx, config.box, body, jnp.zeros((3,) + m.shape, m.dtype),
+                                        dict(h=h, om=om, rho=rho, E=E_t), length=length)
 
 
-def nonideal_diffusion_rates(u, m, x, nl_idx, fluid: Fluid, config: Config, params: Params):
+def nonideal_diffusion_rates(u, m, x, nl_idx, fluid: Fluid, config: Config, params: Params, length=None):
     """dB/dt (N, 3) and du/dt (N,) of the Ohmic and ambipolar terms alone at ``fluid``
     (positions, ρ, h, Ω fixed; B = ``fluid.B``): two neighbour passes, the current
     density and the symmetric curl (one super-time-stepping sub-step)."""
     terms = tuple(t for t in config.nonideal if t in nonideal.DIFFUSIVE)
     eta = nonideal.coefficients(fluid.rho, u, fluid.B, params, config)
-    J_t = current_density(m, x, nl_idx, fluid, config, params.mu0)
+    J_t = current_density(m, x, nl_idx, fluid, config, params.mu0, length)
     B_t = fluid.B.T
     E_t = nonideal.electric_field(J_t, B_t, eta, params.mu0, terms)
-    dB = -symmetric_curl(m, x, nl_idx, fluid, E_t, config).T
+    dB = -symmetric_curl(m, x, nl_idx, fluid, E_t, config, length).T
     du = nonideal.heating(J_t, B_t, eta, params.mu0, fluid.rho, terms)
     return dB, du
 
@@ -156,7 +165,8 @@ def compute_rates(v, u, alpha, alpha_B, psi, m, x, nl_idx, fluid: Fluid, config:
     ``length``: (N,) or None, the prefix of each row of ``nl_idx`` the force pass visits
     (``NeighbourSearch.support_prefix``; every term of the pass vanishes outside the
     kernel supports, so the prefixes that hold the supports give the sums over the
-    whole rows bit for bit); the other passes visit the whole rows."""
+    whole rows bit for bit), as do the passes of the Tricco-Price α_B and of the current
+    density."""
     d = config.ndim
     kernel = config.kernel_fn
     visc = config.viscosity != "none"
@@ -179,7 +189,7 @@ def compute_rates(v, u, alpha, alpha_B, psi, m, x, nl_idx, fluid: Fluid, config:
     if config.induction == "vector_potential":
         A_t = potential.T
     if config.resistivity == "tricco_price2013" and is_mhd:
-        alpha_B = mhd.tricco_price_alpha_B(h_a, field_gradient_norm(m, x, nl_idx, fluid, config),
+        alpha_B = mhd.tricco_price_alpha_B(h_a, field_gradient_norm(m, x, nl_idx, fluid, config, length),
                                            fluid.B, params.alpha_B)
     if per_particle_alpha_B:
         aBvf_a = alpha_B * vf_a    # α_B,a v_f,a, shared by the pair speed ½(α_B,a v_f,a + α_B,b v_f,b)
@@ -191,7 +201,7 @@ def compute_rates(v, u, alpha, alpha_B, psi, m, x, nl_idx, fluid: Fluid, config:
         ni_terms = tuple(t for t in ni_terms if t not in nonideal.DIFFUSIVE)
     if ni_terms:
         eta = nonideal.coefficients(rho_a, u, fluid.B, params, config)
-        J_t = current_density(m, x, nl_idx, fluid, config, mu0)
+        J_t = current_density(m, x, nl_idx, fluid, config, mu0, length)
         E_t = nonideal.electric_field(J_t, B_t, eta, mu0, ni_terms)
 
     # a-side values come cut to the block (blocked_neighbour_loop), b-side ones are

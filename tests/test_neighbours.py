@@ -668,11 +668,11 @@ def test_rows_put_the_near_entries_first_and_support_prefix_holds_the_supports(b
 
 
 def test_neighbour_loop_skips_the_slots_that_are_padding_in_every_row():
-    """operators.neighbour_loop visits only the slots with at least one real pair (a
+    """operators.blocked_neighbour_loop visits only the slots with at least one real pair (a
     counter in the carry counts the visits) and the sums over rows padded with 20 more
     all-padding slots are the same bits; forward and reverse derivatives through the
     skipping loop equal those without the extra slots."""
-    from spmhd_jax.operators import gather, neighbour_loop
+    from spmhd_jax.operators import blocked_neighbour_loop, gather
 
     box = box_of(3, "periodic")
     rng = np.random.default_rng(3)
@@ -687,11 +687,12 @@ def test_neighbour_loop_skips_the_slots_that_are_padding_in_every_row():
     m = jnp.asarray(rng.random(n) + 0.5)
 
     def sums(m, idx):
-        def body(c, nb):
+        def body(c, nb, a):
             s, visits = c
             w = jnp.where(nb.valid, gather(m, nb.j) * jnp.exp(-nb.r / 0.09), 0.0)
             return s + w, visits + 1
-        return neighbour_loop(x, idx, box, body, (jnp.zeros(n), jnp.int32(0)))
+        s, visits = blocked_neighbour_loop(x, idx, box, body, (jnp.zeros(n), jnp.zeros(n, jnp.int32)), ())
+        return s, visits[0]   # one block (n < BLOCK): every particle counts the block's visits
 
     s_list, v_list = jax.jit(sums)(m, nl.idx)
     s_pad, v_pad = jax.jit(sums)(m, padded)
