@@ -26,7 +26,7 @@ cells, or two where it wraps; every candidate of the wrapped run lies one period
 its separation is ``(x_b − x_a) ∓ L`` and that of the other run ``x_b − x_a``: a shift
 per run instead of a minimum-image test per candidate (2.4× faster on the 3D
 Orszag-Tang slab).  With positions inside [lo, lo + L) and at least 2m + 2 = 6 cells the
-shift is the one the minimum image takes (``_separation``'s test |d| > L/2 with
+shift is the one the minimum image takes (``_minimum_image``'s test |d| > L/2 with
 rint(d/L) = ±1) for every candidate that could lie within r_q ≤ L/3, and the same
 floating-point operations give the same bits.  An axis with fewer cells, or with a
 position outside the box, falls back to the minimum image of each candidate.
@@ -112,7 +112,7 @@ def _axis_runs(n, m, periodic, L):
     [first, last] of consecutive cells (a second run where a periodic stencil wraps);
     (-1, -1) marks an unused run; and the shift of each run, (n, 2): the multiple of
     the period that the minimum image subtracts from x_b - x_a for every partner in it
-    (``_separation``; valid for positions inside the box and at least 2m + 2 cells, see
+    (``_minimum_image``; valid for positions inside the box and at least 2m + 2 cells, see
     the module docstring)."""
     runs = np.full((n, 2, 2), -1, np.int64)
     shifts = np.zeros((n, 2))
@@ -136,16 +136,13 @@ def _axis_runs(n, m, periodic, L):
 
 
 @numba.njit(inline="always")
-def _separation(xb, xa, shift, each, L, half):
-    """x_b − x_a along one axis, minimum image as ``Box.minimum_image`` gives it: the
-    run's shift subtracted, or with ``each`` the image chosen candidate by candidate
-    (the rint branch only where |d| > L/2, where it is not zero)."""
-    d = xb - xa
-    if each:
-        if d > half or d < -half:
-            d -= L * np.rint(d / L)
-        return d
-    return d - shift
+def _minimum_image(d, L, half):
+    """The minimum image of a separation d along a periodic axis of length L, as
+    ``Box.minimum_image`` gives it (the rint branch only where |d| > L/2, where it is not
+    zero): the test of each candidate where the runs' shifts do not apply."""
+    if d > half or d < -half:
+        d -= L * np.rint(d / L)
+    return d
 
 
 def _stencil_width(runs):
@@ -184,20 +181,19 @@ def _fill(xs, hs, order, cell_start, ncell, runs0, runs1, runs2, shifts0, shifts
         d2 = np.empty(cap)
         kept = np.empty(cap, np.bool_)
         close = np.empty(cap, np.bool_)
-        runs = (runs0[c0], runs1[c1])
         for c2 in range(n2):
             cell = col * n2 + c2
             if cell_start[cell] == cell_start[cell + 1]:
                 continue
             M = 0
             for r0 in range(2):
-                if runs[0][r0, 0] < 0:
+                if runs0[c0, r0, 0] < 0:
                     continue
-                for i0 in range(runs[0][r0, 0], runs[0][r0, 1] + 1):
+                for i0 in range(runs0[c0, r0, 0], runs0[c0, r0, 1] + 1):
                     for r1 in range(2):
-                        if runs[1][r1, 0] < 0:
+                        if runs1[c1, r1, 0] < 0:
                             continue
-                        for i1 in range(runs[1][r1, 0], runs[1][r1, 1] + 1):
+                        for i1 in range(runs1[c1, r1, 0], runs1[c1, r1, 1] + 1):
                             base = (i0 * n1 + i1) * n2
                             for r2 in range(2):
                                 if runs2[c2, r2, 0] < 0:
@@ -217,7 +213,7 @@ def _fill(xs, hs, order, cell_start, ncell, runs0, runs1, runs2, shifts0, shifts
                     xa, L, hk, bk, sk = xs[ia, k], size[k], half[k], bx[k], shift[k]
                     if each[k]:
                         for t in range(M):
-                            d = _separation(bk[t], xa, 0.0, True, L, hk)
+                            d = _minimum_image(bk[t] - xa, L, hk)
                             d2[t] = d * d if k == 0 else d2[t] + d * d
                     elif k == 0:
                         for t in range(M):
