@@ -18,7 +18,7 @@ that Phantom's rule, |Δh|/h < h_tol with the plain Newton update, gives (its er
 the square of the step).  From the continuity-equation guess (``integrate.predicted_h``)
 the first step is below 1e-3 everywhere on the 3D Orszag-Tang slab (median 7e-5), so a
 step costs one density pass where the rule |Δh|/h < h_tol needed two (a third of the
-particles start more than 1e-4 off), and the h of the two passes differ by < 1e-10.
+particles start more than 1e-4 off), and h differs from the two-pass solve by < 1e-9.
 
 The grad-h term is ``Ω_a = 1 - (∂h_a/∂ρ_a) Σ_b m_b ∂W_ab(h_a)/∂h_a`` with
 ``∂h/∂ρ = -h/(dρ)``, and ρ_a = ρ_h(h_a) (Price 2012 eq. 29).
