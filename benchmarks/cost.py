@@ -139,7 +139,7 @@ def measure(kind: str, n: int, layers: int, lattice: str, steps: int, dtype: str
         # further chunks, each from a copy of the last good one's end (a chunk that cannot
         # run through, e.g. one whose rows overflow, ends the repeats)
         steps1, builds1 = int(out.n_steps), int(out.n_builds)
-        start = jax.block_until_ready(jax.tree.map(lambda a: jnp.array(a, copy=True) if isinstance(a, jax.Array) else a, out))
+        start = jax.block_until_ready(jax.tree.map(jnp.copy, out))
         c0, w0 = time.process_time(), time.perf_counter()
         nxt = jax.block_until_ready(compiled(start, params, t_end, 0.0))
         wall1, cpu1 = time.perf_counter() - w0, time.process_time() - c0
@@ -172,7 +172,7 @@ def measure(kind: str, n: int, layers: int, lattice: str, steps: int, dtype: str
         skin=config.neighbour_skin, n=n, particles=npart, dtype=dtype, physics="mhd" if with_mhd else "hydro", steps=steps,
         capacity=nl.capacity, mean_prefix=float(jnp.mean(length)), mean_neighbours=float(jnp.mean(nl.count)), h_iterations_last=int(dens.n_iter),
         rebuilds_per_step=sum(c[2] for c in chunks) / (steps * len(chunks)), chunks_timed=len(chunks),
-        wall_ns_per_particle_step_median=1e9 * walls[len(walls) // 2] / steps / s.n,
+        wall_ns_per_particle_step_median=1e9 * walls[len(walls) // 2] / steps / npart,
         prepare_s=prepare_s, compile_s=compile_s,
         wall_ns_per_particle_step=1e9 * per_step / npart,
         cpu_ns_per_particle_step=1e9 * cpu / steps / npart,
