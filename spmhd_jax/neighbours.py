@@ -71,7 +71,7 @@ Backends
 output buffers in place.  Where h is nearly uniform (max h ≤ 2 min h) and the
 grid is not mostly empty, it is the numba cell list of ``cell_list`` (threaded over
 columns of cells; rows independent of the thread count): on the 3D Orszag-Tang slab at
-nx = 64, 1.1–1.3 µs per particle per rebuild on 2 cores against 10–13 µs for the tree
+nx = 64, 1.3–1.5 µs per particle per rebuild on 2 cores against 10–13 µs for the tree
 below, the same pair sets.  Otherwise it is a ``scipy.spatial.cKDTree``.  Particles are grouped into
 levels of h (ratio 1.25 between levels); pairs inside a level come from
 ``query_pairs`` and pairs with lower levels from ``sparse_distance_matrix``, both with
