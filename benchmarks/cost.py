@@ -86,13 +86,41 @@ def _scene(kind: str, n: int, layers: int, lattice: str, with_mhd: bool, dtype: 
     return scene.astype(dt_)
 
 
+def step_parts(carry, config, params):
+    """The three parts of a step, each jitted alone, at ``carry``'s state and list:
+    ({'build': (fn, args), 'density': ..., 'rates': ...}, the rows' support prefixes at
+    the solved h, the solved density).  The density/h solve starts from the state's h
+    on the prefixes at it, the rates run on the prefixes at the solved h
+    (``NeighbourSearch.support_prefix``), as ``integrate.locate`` runs them."""
+    import jax
+
+    from spmhd_jax import density, integrate
+    from spmhd_jax.rates import compute_rates, fluid_state
+
+    s, nl = carry.state, carry.nl
+    search = integrate.neighbour_search(config)
+    build = jax.jit(lambda x, h, nl: search.build(x, h, nl))
+    solve = jax.jit(lambda h, m, hf, x, idx, length: density.solve_density(
+        h, m, hf, x, idx, config.box, config.kernel_fn, config.ndim, config.h_tol, config.h_max_iter, length=length))
+    prefix = jax.jit(search.support_prefix)
+    guess = prefix(s.x, s.h, nl)
+    dens = solve(s.h, s.m, params.hfact, s.x, nl.idx, guess)
+    rates = jax.jit(lambda v, u, a, aB, psi, m, x, idx, w, d, length: compute_rates(
+        v, u, a, aB, psi, m, x, idx, fluid_state(u, w, d, config, params), config, params, length=length))
+    length = prefix(s.x, dens.h, nl)
+    w = s.B / dens.rho[:, None] if config.mhd else s.B
+    jobs = {"build": (build, (s.x, s.h, nl)),
+            "density": (solve, (s.h, s.m, params.hfact, s.x, nl.idx, guess)),
+            "rates": (rates, (s.v, s.u, s.alpha, s.alpha_B, s.psi, s.m, s.x, nl.idx, w, dens, length))}
+    return jobs, length, dens
+
+
 def measure(kind: str, n: int, layers: int, lattice: str, steps: int, dtype: str, with_mhd: bool,
             skin: float | None = None, repeats: int = 1) -> dict:
     import jax
     import jax.numpy as jnp
 
-    from spmhd_jax import density, integrate
-    from spmhd_jax.rates import compute_rates, fluid_state
+    from spmhd_jax import integrate
 
     scene = _scene(kind, n, layers, lattice, with_mhd, dtype, skin)
     config, params = scene.config, scene.params
@@ -150,21 +178,9 @@ def measure(kind: str, n: int, layers: int, lattice: str, steps: int, dtype: str
     walls = sorted(c[0] for c in chunks)
     wall, cpu, _ = min(chunks)
 
+    jobs, length, dens = step_parts(out, config, params)
+    t_build, t_solve, t_rates = (_timed(fn, *a) for fn, a in jobs.values())
     s, nl = out.state, out.nl
-    search = integrate.neighbour_search(config)
-    build = jax.jit(lambda x, h, nl: search.build(x, h, nl))
-    solve = jax.jit(lambda h, m, hf, x, idx, length: density.solve_density(
-        h, m, hf, x, idx, config.box, config.kernel_fn, 3, config.h_tol, config.h_max_iter, length=length))
-    prefix = jax.jit(search.support_prefix)
-    guess = prefix(s.x, s.h, nl)
-    dens = solve(s.h, s.m, params.hfact, s.x, nl.idx, guess)
-    rates = jax.jit(lambda v, u, a, aB, psi, m, x, idx, w, d, length: compute_rates(
-        v, u, a, aB, psi, m, x, idx, fluid_state(u, w, d, config, params), config, params, length=length))
-    t_build = _timed(build, s.x, s.h, nl)
-    t_solve = _timed(solve, s.h, s.m, params.hfact, s.x, nl.idx, guess)
-    length = prefix(s.x, dens.h, nl)
-    w = s.B / dens.rho[:, None] if config.mhd else s.B
-    t_rates = _timed(rates, s.v, s.u, s.alpha, s.alpha_B, s.psi, s.m, s.x, nl.idx, w, dens, length)
     per_step = wall / steps
     npart = s.n
     return dict(
