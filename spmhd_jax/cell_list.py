@@ -269,7 +269,7 @@ def rows(x, h, box: Box, factor, K, n_threads, near_factor, out=None):
     float64 (N,)).  The near partners, |r_ab| < ``near_factor`` max(h_a, h_b), come first
     in each row (``near_count`` of them, counted over all partners also where a row is
     truncated).  ``out``: the three arrays to fill instead of new ones (the output
-    buffers of a ``buffer_callback``), returned."""
+    buffers of the FFI call, ``host_ffi``), returned."""
     n, d = x.shape
     ncell, cell = _grid(x, h, box, factor)
     order = np.argsort(cell, kind="stable")

@@ -66,9 +66,10 @@ what is wrong (for example a periodic box too small for the search radius).
 
 Backends
 --------
-``native`` (default): a host search called inside jit through
-``jax.experimental.buffer_callback`` (``vmap_method='sequential'``), which fills XLA's
-output buffers in place.  Where h is nearly uniform (max h ≤ 2 min h) and the
+``native`` (default): a host search called inside jit as the XLA FFI custom call
+``spmhd_native_rows`` (``host_ffi``; ``vmap_method='sequential'``), which fills XLA's
+output buffers in place; being named, not a Python callback, it leaves the step
+cacheable by JAX's persistent compilation cache.  Where h is nearly uniform (max h ≤ 2 min h) and the
 grid is not mostly empty, it is the numba cell list of ``cell_list`` (threaded over
 columns of cells; rows independent of the thread count): on the 3D Orszag-Tang slab at
 nx = 64, 1.3–1.5 µs per particle per rebuild on 2 cores against 10–13 µs for the tree
@@ -108,6 +109,7 @@ cross-check.  jax-md is imported lazily, only by this backend.
 from __future__ import annotations
 
 import functools
+import json
 import math
 import os
 from concurrent.futures import ThreadPoolExecutor
@@ -118,8 +120,8 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jax.experimental.buffer_callback import buffer_callback
 
+from . import host_ffi
 from .box import Box
 
 BACKENDS = ("native", "jaxmd")
@@ -478,13 +480,24 @@ def _host_rows(x, h, box: Box, factor, K, near_factor, out=None):
     return out
 
 
-def _host_native(ctx, out, x, h, *, box: Box, factor: float, K: int, near_factor: float):
-    """``buffer_callback`` body: fills ``out`` = (idx (N, K), count (N,), near_count (N,))
-    int32 in place, XLA's own output buffers (a ``pure_callback`` would return new arrays
-    that XLA then copies: one more (N, K) array at the peak, 0.4 kB per particle)."""
-    idx, count, near = (np.asarray(o) for o in out)
-    x = np.asarray(x).astype(np.float64, copy=False)
-    h = np.asarray(h).astype(np.float64, copy=False)
+@functools.lru_cache(maxsize=64)
+def _host_spec(spec: str):
+    """(Box, search factor, near factor) from the string attribute ``NeighbourSearch._spec``."""
+    d = json.loads(spec)
+    return Box(tuple(d["lo"]), tuple(d["hi"]), tuple(d["periodic"])), d["factor"], d["near_factor"]
+
+
+def _host_native(args, rets, attrs):
+    """Body of the FFI target ``spmhd_native_rows`` (``host_ffi``): fills ``rets`` = (idx
+    (N, K), count (N,), near_count (N,)) int32 in place, XLA's own output buffers (a
+    ``pure_callback`` would return new arrays that XLA then copies: one more (N, K) array
+    at the peak, 0.4 kB per particle), from ``args`` = (x, h) and the search's box and
+    radii (the string attribute ``search``)."""
+    idx, count, near = rets
+    box, factor, near_factor = _host_spec(attrs["search"])
+    K = idx.shape[1]
+    x = args[0].astype(np.float64, copy=False)
+    h = args[1].astype(np.float64, copy=False)
     n = x.shape[0]
     if not (np.all(np.isfinite(x)) and np.all(np.isfinite(h)) and np.all(h > 0)):
         idx[...] = n
@@ -492,6 +505,9 @@ def _host_native(ctx, out, x, h, *, box: Box, factor: float, K: int, near_factor
         near[...] = K + 1
         return
     _host_rows(x, h, box, factor, K, near_factor, (idx, count, near))
+
+
+host_ffi.register("spmhd_native_rows", _host_native)
 
 
 # ----------------------------------------------------------------------------------
@@ -503,7 +519,7 @@ class NeighbourSearch:
     """Neighbour search for a box, kernel radius R and fractional skin s.
 
     Frozen and hashable (a static jit argument).  ``backend`` is ``'native'``
-    (host cell list or cKDTree through ``buffer_callback``, per-particle radii; the default) or
+    (host cell list or cKDTree through an FFI call, ``host_ffi``, per-particle radii; the default) or
     ``'jaxmd'`` (jax-md cell list with one global cutoff, filtered to the same
     pair set).  ``near_margin``: δ of eq. (3), at most the skin.  See the module
     docstring for the exact semantics.
@@ -664,11 +680,17 @@ class NeighbourSearch:
     # -- native ----------------------------------------------------------------------
     def _native_rows(self, x, h, K):
         n = x.shape[0]
-        fn = functools.partial(_host_native, box=self.box, factor=self.search_factor, K=K,
-                               near_factor=self.near_factor)
         shapes = (jax.ShapeDtypeStruct((n, K), jnp.int32), jax.ShapeDtypeStruct((n,), jnp.int32),
                   jax.ShapeDtypeStruct((n,), jnp.int32))
-        return buffer_callback(fn, shapes, vmap_method="sequential")(x, h)
+        return host_ffi.call("spmhd_native_rows", shapes, x, h, search=self._spec)
+
+    @property
+    def _spec(self) -> str:
+        """The box and radii of the host search as the FFI call's string attribute (floats
+        written with repr: they round-trip exactly)."""
+        b = self.box
+        return json.dumps(dict(lo=list(b.lo), hi=list(b.hi), periodic=[bool(p) for p in b.periodic],
+                               factor=float(self.search_factor), near_factor=float(self.near_factor)))
 
     def _allocate_native(self, xn, hn, capacity, margin):
         """(idx, count, near_count, aux = None) of a first build on the host."""
