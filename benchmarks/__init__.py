@@ -1,9 +1,16 @@
-"""Benchmark scripts, each ``python -m benchmarks.<name>``; they write JSON into results/."""
+"""Benchmark scripts, each ``python -m benchmarks.<name>``; they write JSON into results/.
+
+Their compile times are cold: importing the package turns spmhd_jax's default persistent
+compilation cache off (``SPMHD_JAX_CACHE=off``, inherited by the scripts' subprocesses)
+unless the caller set ``SPMHD_JAX_CACHE`` or ``JAX_COMPILATION_CACHE_DIR`` (``benchmarks.cost
+--cache`` times the cached compile in a cache of its own)."""
 import json
 import os
 import platform
 import sys
 from pathlib import Path
+
+os.environ.setdefault("SPMHD_JAX_CACHE", "off")
 
 RESULTS = Path(__file__).resolve().parent / "results"
 

@@ -18,9 +18,9 @@ Each case runs in a fresh subprocess (so its peak memory is its own) and reports
 
 - compile time of the chunked step, cold; with ``--cache`` the case is run twice with
   one fresh JAX persistent compilation cache directory and the second compile time is
-  the cached one, if the first run wrote the step to the cache (JAX does not persist
-  programs with host callbacks, so the native backend's step is never cached: every
-  compile is cold, 2.8-4.1 s for the MHD slab),
+  the cached one, if the first run wrote the step to the cache (JAX persists no program
+  that holds a Python callback: the native search is an FFI call for that reason,
+  ``spmhd_jax.host_ffi``),
 - wall and process-CPU ns per particle per step over ``--steps`` steps (the chunk compiled
   as ``integrate.run`` runs it, ``advance_in_place``): the fastest of ``--repeats``
   consecutive chunks, and the median wall time (a shared machine's speed can vary by 2×
@@ -253,8 +253,8 @@ def main(argv=None):
                     row["compile_cached_s"] = row["compile_s"] if persisted else None
                     row["step_persisted"] = persisted
                     if not persisted:
-                        print("the step was not written to the persistent cache: it calls the host neighbour "
-                              "search (JAX keeps no program with host callbacks); every compile is cold", flush=True)
+                        print("the step was not written to the persistent cache (JAX keeps no program that "
+                              "holds a Python callback); every compile is cold", flush=True)
                 else:
                     row = _run_case(args, n, physics, dtype)
                     row["compile_cold_s"], row["compile_cached_s"] = row["compile_s"], None

@@ -1,8 +1,33 @@
-"""spmhd_jax: differentiable smoothed particle (magneto)hydrodynamics in JAX."""
+"""spmhd_jax: differentiable smoothed particle (magneto)hydrodynamics in JAX.
+
+Importing the package sets two JAX options:
+
+- float64 by default (``jax_enable_x64``): conservation tests need it (see DESIGN.md).
+  Users who want float32 pass dtype=jnp.float32 to the setups; nothing is downcast
+  silently.
+- JAX's persistent compilation cache, unless one is already chosen (the
+  ``JAX_COMPILATION_CACHE_DIR`` environment variable or ``jax_compilation_cache_dir``):
+  ``$SPMHD_JAX_CACHE``, else ``~/.cache/spmhd_jax/xla``; ``SPMHD_JAX_CACHE=off`` leaves it
+  off.  A 3D MHD step that takes 3-5 s to compile then loads in ~1 s in the next
+  process (a notebook restarted, the CLI run again).  JAX writes only programs that took
+  at least ``jax_persistent_cache_min_compile_time_secs`` (1 s) to compile.
+"""
+import os
+
 import jax
 
-# float64 by default: conservation tests need it (see DESIGN.md).  Users who want
-# float32 pass dtype=jnp.float32 to the setups; nothing is downcast silently.
 jax.config.update("jax_enable_x64", True)
+
+
+def _default_compilation_cache():
+    if os.environ.get("JAX_COMPILATION_CACHE_DIR") or jax.config.jax_compilation_cache_dir:
+        return
+    where = os.environ.get("SPMHD_JAX_CACHE", os.path.join("~", ".cache", "spmhd_jax", "xla"))
+    if where.strip().lower() == "off":
+        return
+    jax.config.update("jax_compilation_cache_dir", os.path.expanduser(where))
+
+
+_default_compilation_cache()
 
 __version__ = "0.1.0"

@@ -9,6 +9,10 @@ os.environ.setdefault("XLA_PYTHON_CLIENT_PREALLOCATE", "false")
 # `XLA_FLAGS=--xla_backend_optimization_level=3 pytest ...` (the production code
 # generation; an empty or blank XLA_FLAGS is read by XLA as a file name and aborts).
 os.environ.setdefault("XLA_FLAGS", "--xla_backend_optimization_level=0 --xla_cpu_use_fusion_emitters=false")
+# The package turns on a persistent compilation cache in ~/.cache at import unless told
+# otherwise; the suite uses its own, empty at the start of each run (the fixture below),
+# and its subprocesses none.
+os.environ.setdefault("SPMHD_JAX_CACHE", "off")
 
 import jax  # noqa: E402
 import pytest  # noqa: E402
