@@ -69,9 +69,9 @@ Backends
 ``native`` (default): a host search called inside jit as the XLA FFI custom call
 ``spmhd_native_rows`` (``host_ffi``; ``vmap_method='sequential'``), which fills XLA's
 output buffers in place; being named, not a Python callback, it leaves the step
-cacheable by JAX's persistent compilation cache.  Where h is nearly uniform (max h ≤ 2 min h) and the
-grid is not mostly empty, it is the numba cell list of ``cell_list`` (threaded over
-columns of cells; rows independent of the thread count): on the 3D Orszag-Tang slab at
+cacheable by JAX's persistent compilation cache.  Where h is nearly uniform
+(max h ≤ 2 min h) and the grid is not mostly empty, it is the numba cell list of
+``cell_list`` (threaded over columns of cells; rows independent of the thread count): on the 3D Orszag-Tang slab at
 nx = 64, 1.3–1.5 µs per particle per rebuild on 2 cores against 10–13 µs for the tree
 below, the same pair sets.  Otherwise it is a ``scipy.spatial.cKDTree``.  Particles are grouped into
 levels of h (ratio 1.25 between levels); pairs inside a level come from
