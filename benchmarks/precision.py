@@ -12,9 +12,9 @@ layers, or the periodic box) are compiled in one process and timed in alternatio
 - the step: ``--repeats`` rounds, each running one chunk of ``--steps`` steps in float64
   and then in float32, from the same carry every round (the same work each time);
 - its parts, jitted alone and alternated the same way (``benchmarks.cost.step_parts``):
-  the neighbour-list build, the density/h solve and the rates; ``rest`` is the fastest
-  step minus the fastest of the three (kicks, drift, the rebuild and prefix tests, the
-  checks).
+  the neighbour-list build (per build), the density/h solve and the rates; ``rest`` is
+  the fastest step minus the fastest of the three, the build weighted by the rebuilds
+  per step of the timed chunk (kicks, drift, the rebuild and prefix tests, the checks).
 
 It reports per precision the fastest and the median round (ns per particle per step),
 and the float64/float32 ratios of both, prints one table and writes
@@ -71,13 +71,16 @@ def measure(kind: str, n: int, with_mhd: bool, steps: int, repeats: int) -> dict
     for fn, args in jobs.values():
         jax.block_until_ready(fn(*args))
     times = {k: [] for k in jobs}
+    rebuilds = {}
     for _ in range(repeats):
         for key, (fn, args) in jobs.items():
             t0 = time.perf_counter()
             out = jax.block_until_ready(fn(*args))
             times[key].append(time.perf_counter() - t0)
-            if key[1] == "step" and (int(out.status.code) != 0 or int(out.n_steps) - int(args[0].n_steps) != steps):
-                raise RuntimeError(f"precision benchmark: a timed {key[0]} chunk did not run through")
+            if key[1] == "step":
+                if int(out.status.code) != 0 or int(out.n_steps) - int(args[0].n_steps) != steps:
+                    raise RuntimeError(f"precision benchmark: a timed {key[0]} chunk did not run through")
+                rebuilds[key[0]] = (int(out.n_builds) - int(args[0].n_builds)) / steps
     per = lambda key, t: 1e9 * t / npart / (steps if key[1] == "step" else 1)
     rows = {}
     for dtype in DTYPES:
@@ -86,12 +89,14 @@ def measure(kind: str, n: int, with_mhd: bool, steps: int, repeats: int) -> dict
             ts = [per((dtype, what), t) for t in times[(dtype, what)]]
             row[what] = dict(min=min(ts), median=statistics.median(ts))
         # the rest from the fastest rounds only (a difference of medians is noise)
-        row["rest"] = dict(min=row["step"]["min"] - sum(row[p]["min"] for p in ("build", "density", "rates")))
+        row["rest"] = dict(min=row["step"]["min"] - rebuilds[dtype] * row["build"]["min"]
+                           - row["density"]["min"] - row["rates"]["min"])
         rows[dtype] = row
     ratio = {what: {s: rows["float64"][what][s] / rows["float32"][what][s] for s in rows["float64"][what]}
              for what in rows["float64"]}
     return dict(scene=kind, n=n, particles=npart, physics="mhd" if with_mhd else "hydro", steps=steps,
-                repeats=repeats, ns_per_particle_step=rows, ratio_float64_over_float32=ratio)
+                repeats=repeats, rebuilds_per_step=rebuilds, ns_per_particle_step=rows,
+                ratio_float64_over_float32=ratio)
 
 
 def main(argv=None):
@@ -107,7 +112,8 @@ def main(argv=None):
     res = measure(args.scene, args.size, args.physics == "mhd", args.steps, args.repeats)
     rows, ratio = res["ns_per_particle_step"], res["ratio_float64_over_float32"]
     print(f"{args.scene} n={args.size} ({res['particles']} particles) {res['physics']}, "
-          f"{args.repeats} alternating rounds; ns per particle (per step), fastest / median")
+          f"{args.repeats} alternating rounds; ns per particle (per step; the build per build), fastest / median; "
+          f"rebuilds per step " + ", ".join(f"{d} {r:.2f}" for d, r in res["rebuilds_per_step"].items()))
     print(f"{'':>16} {'step':>13} {'build':>13} {'density':>13} {'rates':>13} {'rest':>13}")
     cols = ("step", "build", "density", "rates", "rest")
     cell = lambda d, f: f"{f(d['min']):>6}/{f(d['median']) if 'median' in d else '-':<6}"
