@@ -23,6 +23,7 @@ and the float64/float32 ratios of both, prints one table and writes
 from __future__ import annotations
 
 import argparse
+import functools
 import statistics
 import time
 
@@ -46,7 +47,7 @@ def measure(kind: str, n: int, with_mhd: bool, steps: int, repeats: int) -> dict
         carry = integrate.prepare(scene)
         npart = carry.state.n
         t_end = jnp.asarray(1e9, carry.state.x.dtype)
-        chunk = jax.jit(lambda c, p, t, config=config: integrate._advance(c, p, t, 0.0, config, steps))
+        chunk = functools.partial(integrate.advance, dt_min=0.0, config=config, n_steps=steps)
         # warm-up chunks until two have run through: the lattice's rows grow once it
         # moves, and a list that overflows is reallocated at the last good state (as
         # integrate.run does); the timed chunks then all start from the same carry

@@ -100,8 +100,8 @@ class _ApiHead(C.Structure):       # the first fields of XLA_FFI_Api
 
 _HANDLER = C.CFUNCTYPE(C.c_void_p, C.POINTER(_CallFrame))
 _ERROR_CREATE = C.CFUNCTYPE(C.c_void_p, C.POINTER(_ErrorCreateArgs))
-# the trampolines must outlive every program that calls them
-_registered: dict[str, object] = {}
+# name -> (function, its trampoline): the trampolines must outlive every program that calls them
+_registered: dict[str, tuple] = {}
 
 
 def _array(ptr) -> np.ndarray:
