@@ -12,9 +12,13 @@ layers, or the periodic box) are compiled in one process and timed in alternatio
 - the step: ``--repeats`` rounds, each running one chunk of ``--steps`` steps in float64
   and then in float32, from the same carry every round (the same work each time);
 - its parts, jitted alone and alternated the same way (``benchmarks.cost.step_parts``):
-  the neighbour-list build (per build), the density/h solve and the rates; ``rest`` is
-  the fastest step minus the fastest of the three, the build weighted by the rebuilds
-  per step of the timed chunk (kicks, drift, the rebuild and prefix tests, the checks).
+  the neighbour-list build (per build), the density/h solve and the rates.  Two columns
+  are differences taken round by round (a part and the step timed in the same round
+  share the machine's speed of that minute), the build weighted by the rebuilds per step
+  of the timed chunk: ``no build``, the step less its neighbour build (what the step
+  would cost with a free search: its ratio is the most float32 can gain while the
+  search costs the same in both precisions), and ``rest``, the step less all three parts
+  (kicks, drift, the rebuild and prefix tests, the checks).
 
 It reports per precision the fastest and the median round (ns per particle per step),
 and the float64/float32 ratios of both, prints one table and writes
@@ -85,14 +89,12 @@ def measure(kind: str, n: int, with_mhd: bool, steps: int, repeats: int) -> dict
     per = lambda key, t: 1e9 * t / npart / (steps if key[1] == "step" else 1)
     rows = {}
     for dtype in DTYPES:
-        row = {}
-        for what in ("step", "build", "density", "rates"):
-            ts = [per((dtype, what), t) for t in times[(dtype, what)]]
-            row[what] = dict(min=min(ts), median=statistics.median(ts))
-        # the rest from the fastest rounds only (a difference of medians is noise)
-        row["rest"] = dict(min=row["step"]["min"] - rebuilds[dtype] * row["build"]["min"]
-                           - row["density"]["min"] - row["rates"]["min"])
-        rows[dtype] = row
+        t = {what: [per((dtype, what), v) for v in times[(dtype, what)]] for what in ("step", "build", "density", "rates")}
+        # differences round by round: the parts and the step of one round are timed
+        # within seconds of each other, at the same speed of the machine
+        t["no_build"] = [s - rebuilds[dtype] * b for s, b in zip(t["step"], t["build"])]
+        t["rest"] = [nb - d - r for nb, d, r in zip(t["no_build"], t["density"], t["rates"])]
+        rows[dtype] = {what: dict(min=min(ts), median=statistics.median(ts)) for what, ts in t.items()}
     ratio = {what: {s: rows["float64"][what][s] / rows["float32"][what][s] for s in rows["float64"][what]}
              for what in rows["float64"]}
     return dict(scene=kind, n=n, particles=npart, physics="mhd" if with_mhd else "hydro", steps=steps,
@@ -115,9 +117,9 @@ def main(argv=None):
     print(f"{args.scene} n={args.size} ({res['particles']} particles) {res['physics']}, "
           f"{args.repeats} alternating rounds; ns per particle (per step; the build per build), fastest / median; "
           f"rebuilds per step " + ", ".join(f"{d} {r:.2f}" for d, r in res["rebuilds_per_step"].items()))
-    print(f"{'':>16} {'step':>13} {'build':>13} {'density':>13} {'rates':>13} {'rest':>13}")
-    cols = ("step", "build", "density", "rates", "rest")
-    cell = lambda d, f: f"{f(d['min']):>6}/{f(d['median']) if 'median' in d else '-':<6}"
+    cols = ("step", "build", "density", "rates", "no_build", "rest")
+    print(f"{'':>16} " + " ".join(f"{c.replace('_', ' '):>13}" for c in cols))
+    cell = lambda d, f: f"{f(d['min']):>6}/{f(d['median']):<6}"
     for dtype in DTYPES:
         print(f"{dtype:>16} " + " ".join(cell(rows[dtype][c], lambda v: f"{v:.0f}") for c in cols))
     print(f"{'float64/float32':>16} " + " ".join(cell(ratio[c], lambda v: f"{v:.2f}") for c in cols))
