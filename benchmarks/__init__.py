@@ -1,4 +1,5 @@
-"""Benchmark scripts, each ``python -m benchmarks.<name>``; they write JSON into results/.
+"""Benchmark scripts, each ``python -m benchmarks.<name>``; they write JSON into results/
+(or the directory ``SPMHD_BENCH_RESULTS`` names: the tests' smoke runs write there).
 
 Their compile times are cold: importing the package turns spmhd_jax's default persistent
 compilation cache off (``SPMHD_JAX_CACHE=off``, inherited by the scripts' subprocesses)
@@ -18,10 +19,11 @@ RESULTS = Path(__file__).resolve().parent / "results"
 def write_results(name: str, payload: dict, argv=None) -> Path:
     """``payload`` plus a description of the machine and the command line, as
     ``results/<name>.json``."""
-    RESULTS.mkdir(exist_ok=True)
+    out = Path(os.environ.get("SPMHD_BENCH_RESULTS", RESULTS))
+    out.mkdir(parents=True, exist_ok=True)
     meta = dict(machine=platform.machine(), cpus=os.cpu_count(), python=platform.python_version(),
                 argv=sys.argv[1:] if argv is None else list(argv))
-    path = RESULTS / f"{name}.json"
+    path = out / f"{name}.json"
     path.write_text(json.dumps(dict(meta=meta, **payload), indent=2))
     print(f"written {path}")
     return path

@@ -1,0 +1,43 @@
+"""Smoke runs of the issue-4 benchmark scripts at the smallest sizes their scenes allow:
+they run through, print their table and write JSON whose figures are consistent (the
+figures themselves are measured, never asserted)."""
+import json
+
+import pytest
+
+from benchmarks import cost, precision
+
+
+@pytest.fixture
+def results(tmp_path, monkeypatch):
+    monkeypatch.setenv("SPMHD_BENCH_RESULTS", str(tmp_path))
+    return tmp_path
+
+
+def test_precision_benchmark_table_and_json(results, capsys):
+    assert precision.main(["--size", "16", "--steps", "1", "--repeats", "2"]) == 0
+    table = capsys.readouterr().out
+    assert "float64/float32" in table and "no build" in table
+    res = json.loads((results / "precision.json").read_text())
+    assert res["n"] == 16 and res["particles"] > 0 and res["repeats"] == 2
+    rows, ratio = res["ns_per_particle_step"], res["ratio_float64_over_float32"]
+    for dtype in ("float64", "float32"):
+        row = rows[dtype]
+        for part in ("step", "build", "density", "rates"):
+            assert 0 < row[part]["min"] <= row[part]["median"]
+        # the step less its build, round by round, is below the step of each round
+        assert row["no_build"]["min"] <= row["step"]["min"]
+        assert 0.0 <= res["rebuilds_per_step"][dtype] <= 1.0
+    assert set(ratio) == {"step", "build", "density", "rates", "no_build", "rest"}
+    assert ratio["step"]["min"] == pytest.approx(rows["float64"]["step"]["min"] / rows["float32"]["step"]["min"])
+
+
+def test_cost_benchmark_row(results, capsys):
+    assert cost.main(["--sizes", "16", "--layers", "8", "--physics", "mhd", "--steps", "2", "--repeats", "1"]) == 0
+    assert "wall ns/p/st" in capsys.readouterr().out
+    (row,) = json.loads((results / "cost.json").read_text())["rows"]
+    assert row["physics"] == "mhd" and row["dtype"] == "float64" and row["n"] == 16
+    assert row["wall_ns_per_particle_step"] > 0 and row["cpu_ns_per_particle_step"] > 0
+    assert row["capacity"] >= row["mean_neighbours"] >= row["mean_prefix"] > 0
+    assert row["compile_cold_s"] > 0 and row["compile_cached_s"] is None
+    assert row["peak_rss_kb_per_particle"] > 0
