@@ -18,7 +18,7 @@ RESULTS = Path(__file__).resolve().parent / "results"
 
 def write_results(name: str, payload: dict, argv=None) -> Path:
     """``payload`` plus a description of the machine and the command line, as
-    ``results/<name>.json``."""
+    ``<name>.json`` in ``results/`` (or in ``$SPMHD_BENCH_RESULTS``)."""
     out = Path(os.environ.get("SPMHD_BENCH_RESULTS", RESULTS))
     out.mkdir(parents=True, exist_ok=True)
     meta = dict(machine=platform.machine(), cpus=os.cpu_count(), python=platform.python_version(),

@@ -245,8 +245,9 @@ def main(argv=None):
                 if args.cache:
                     with tempfile.TemporaryDirectory() as cache:
                         first = _run_case(args, n, physics, dtype, cache)
-                        # JAX does not persist a program that calls back into Python (the
-                        # native backend's host search): then the second compile is cold too
+                        # JAX persists no program that holds a Python callback (as the native
+                        # search was before it became an FFI call): then the second compile
+                        # is cold too, and no cached figure is reported
                         persisted = any(p.name.startswith("jit__advance") for p in Path(cache).iterdir())
                         row = _run_case(args, n, physics, dtype, cache)
                     row["compile_cold_s"] = first["compile_s"]

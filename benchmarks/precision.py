@@ -89,7 +89,8 @@ def measure(kind: str, n: int, with_mhd: bool, steps: int, repeats: int) -> dict
     per = lambda key, t: 1e9 * t / npart / (steps if key[1] == "step" else 1)
     rows = {}
     for dtype in DTYPES:
-        t = {what: [per((dtype, what), v) for v in times[(dtype, what)]] for what in ("step", "build", "density", "rates")}
+        t = {what: [per((dtype, what), v) for v in times[(dtype, what)]]
+             for what in ("step", "build", "density", "rates")}
         # differences round by round: the parts and the step of one round are timed
         # within seconds of each other, at the same speed of the machine
         t["no_build"] = [s - rebuilds[dtype] * b for s, b in zip(t["step"], t["build"])]
