@@ -25,9 +25,11 @@ import sys
 import time
 from pathlib import Path
 
+import jax
 import numpy as np
 
 from .carry import SimulationError
+from .devices import MIN_PARTICLES_PER_DEVICE, choose, cores, use_cpu_devices
 from .driver import Hook, RunInterrupted, SnapshotWriteError
 
 
@@ -201,7 +203,16 @@ def chunk_steps(carry, t_end, every):
 
 
 def _check_advancing(args) -> None:
-    """The snapshot and diagnostics options checked before anything is compiled."""
+    """The snapshot, diagnostics and device options checked before anything is compiled;
+    the CPU devices exposed (one per core, or ``--devices``) while JAX has not started."""
+    if args.devices is not None and args.devices < 1:
+        raise CLIError(f"--devices {args.devices}: must be >= 1")
+    try:
+        use_cpu_devices(args.devices or cores())
+    except RuntimeError:   # JAX already started (spmhd called in-process): its devices are used
+        if args.devices is not None and args.devices > len(jax.devices()):
+            raise CLIError(f"--devices {args.devices}: JAX has already started with {len(jax.devices())} "
+                           "device(s)") from None
     snapshot_times(0.0, 1.0, args.snapshots, args.snapshot_every)
     if args.diagnostics_every is not None:
         chunk_steps(None, 1.0, args.diagnostics_every)
@@ -235,21 +246,26 @@ def output_name(scene, setup: str) -> str:
     return setup if preset is None else f"{setup}_{preset}"
 
 
-def _advance(go, scene, carry, t_end, out, args, name, label):
-    """``go(**run_kwargs)``: ``driver.run`` of ``scene`` or ``driver.restart`` (from
-    ``carry``) to ``t_end``, with the snapshot, diagnostics and timing options in ``args``;
+def _advance(go, scene, t_end, out, args, name, label):
+    """``go(**run_kwargs)``: ``driver.run`` of ``scene`` or ``driver.restart`` to
+    ``t_end``, with the snapshot, diagnostics and timing options in ``args``;
     prints the timings, writes the picture and table named ``name``; returns 0."""
     from . import setups
 
     t0 = float(scene.state.time)
     times = snapshot_times(t0, t_end, args.snapshots, args.snapshot_every)
-    steps = chunk_steps(carry, t_end, args.diagnostics_every)
-    del carry   # the run holds its own: not two in memory
+    steps = lambda carry: chunk_steps(carry, t_end, args.diagnostics_every)
     start, timer = StartRow(), ChunkTimer()
-    print(f"spmhd: {label} with {scene.state.n} particles in {scene.config.ndim}D to t = {t_end}")
+    try:
+        n_devices = choose(scene.state.n, args.devices)
+    except ValueError as err:
+        raise CLIError(f"--devices {args.devices}: {str(err).removeprefix('devices: ')}") from None
+    on = f" on {n_devices} devices" if n_devices > 1 else ""
+    print(f"spmhd: {label} with {scene.state.n} particles in {scene.config.ndim}D to t = {t_end}{on}")
     try:
         result = go(progress=args.progress, snapshot_times=times, out_dir=out, chunk_steps=steps,
-                    hooks=[timer, start], checkpoint_every=args.checkpoint_every, divb_limit=args.divb_limit)
+                    hooks=[timer, start], checkpoint_every=args.checkpoint_every, divb_limit=args.divb_limit,
+                    devices=n_devices)
     except SimulationError as err:
         _readable([err.snapshot])
         raise
@@ -278,7 +294,7 @@ def _advance(go, scene, carry, t_end, out, args, name, label):
 
 
 def _run(args) -> int:
-    from . import driver, integrate, setups
+    from . import driver, setups
 
     _check_advancing(args)
     t_end = None if args.t_end is None else _positive_time("--t-end", args.t_end)
@@ -293,7 +309,7 @@ def _run(args) -> int:
     if t_end is None:
         t_end = _positive_time("t_end", scene.meta.get("t_end", spec.t_end))
     out = _out_dir(args.out)
-    return _advance(lambda **kw: driver.run(scene, t_end, **kw), scene, integrate.prepare(scene), t_end, out,
+    return _advance(lambda **kw: driver.run(scene, t_end, **kw), scene, t_end, out,
                     args, output_name(scene, args.setup), args.setup)
 
 
@@ -303,7 +319,7 @@ def _restart(args) -> int:
     _check_advancing(args)
     t_end = _positive_time("--t-end", args.t_end)
     try:
-        scene, carry, _ = io.restart(args.snapshot)
+        scene, _, _ = io.restart(args.snapshot)
     except (ValueError, FileNotFoundError) as err:
         raise CLIError(str(err)) from None
     if t_end <= float(scene.state.time):
@@ -311,7 +327,7 @@ def _restart(args) -> int:
     # continued in the snapshot's own folder, its run's snapshots are expected there
     out = _out_dir(Path(args.snapshot).parent if args.out is None else args.out, warn=args.out is not None)
     setup = scene.meta.get("setup", "restart") if isinstance(scene.meta, dict) else "restart"
-    return _advance(lambda **kw: driver.restart(args.snapshot, t_end, **kw), scene, carry, t_end, out, args,
+    return _advance(lambda **kw: driver.restart(args.snapshot, t_end, **kw), scene, t_end, out, args,
                     output_name(scene, setup), f"{setup} from {args.snapshot}")
 
 
@@ -382,6 +398,9 @@ def _parser():
                             "checkpoint_prev.npz) every MIN minutes of wall-clock time and at the end")
         p.add_argument("--divb-limit", type=float, default=None, metavar="X",
                        help="stop when the mean h|div B|/|B| exceeds X (Phantom uses 0.1; default: off)")
+        p.add_argument("--devices", type=int, default=None, metavar="N",
+                       help="devices to decompose the run over (default: one CPU device per core, or every "
+                            f"GPU, down to {MIN_PARTICLES_PER_DEVICE} particles per device)")
         p.add_argument("--progress", action="store_true", help="show a progress bar")
         p.add_argument("--debug", **debug)
 

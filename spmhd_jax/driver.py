@@ -24,6 +24,7 @@ mean ε_divB = h|∇·B|/|B| exceeds it (``DivergenceError``); ``out_dir`` and
 """
 from __future__ import annotations
 
+import dataclasses
 import os
 import re
 import shutil
@@ -39,6 +40,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from . import devices as particle_mesh
 from . import diagnostics, integrate, io, projection
 from .carry import H_EXCEEDS_BOX, NEIGHBOUR_OVERFLOW, NEIGHBOUR_STALE, OK, Carry, SimulationError, make_status
 from .diagnostics import divb_error
@@ -366,12 +368,13 @@ class _Signals:
         self.saved = {}
 
 
-def run(scene: Scene, t_end: float, *, chunk_steps: int = 50, max_steps: int = 1_000_000,
+def run(scene: Scene, t_end: float, *, chunk_steps=50, max_steps: int = 1_000_000,
         dt_min: float | None = None, progress: bool = False, snapshot_times=(), out_dir=None,
         on_chunk=None, initial: Carry | None = None, first_snapshot: int = 0, project_every: int = 0,
         hooks=(), checkpoint_every: float | None = None, checkpoint_dir=None,
-        divb_limit: float | None = None) -> RunResult:
-    """Run ``scene`` to ``t_end`` in jitted chunks of ``chunk_steps`` steps.
+        divb_limit: float | None = None, devices: int | None = None) -> RunResult:
+    """Run ``scene`` to ``t_end`` in jitted chunks of ``chunk_steps`` steps (an int, or a
+    function of the prepared Carry giving it, e.g. from its first Δt).
 
     Between chunks: neighbour-list overflow is fixed by reallocating and continuing
     from the last good state; any other failed check raises ``SimulationError``
@@ -405,10 +408,15 @@ def run(scene: Scene, t_end: float, *, chunk_steps: int = 50, max_steps: int = 1
     ``out_dir`` and ``checkpoint_dir`` must be writable and have room for the planned
     snapshots (``snapshot_nbytes`` each), else a ValueError before anything is compiled;
     a write that fails during the run raises ``SnapshotWriteError``.
+    ``devices`` = D: the run is decomposed over a particle mesh of the first D of
+    ``jax.devices()`` (``spmhd_jax.devices``; the same bits as on one device; the returned
+    carry's arrays then live on those devices); None: ``devices.choose`` (every device
+    down to ``devices.MIN_PARTICLES_PER_DEVICE`` particles each).
     """
     if not np.isfinite(t_end) or t_end <= float(scene.state.time):
         raise ValueError(f"run: t_end={t_end!r} must be finite and after the start time {float(scene.state.time)}")
-    if not isinstance(chunk_steps, int) or chunk_steps < 1:
+    if not callable(chunk_steps) and (isinstance(chunk_steps, bool) or not isinstance(chunk_steps, int)
+                                      or chunk_steps < 1):
         raise ValueError(f"run: chunk_steps={chunk_steps!r} must be a positive int")
     if isinstance(project_every, bool) or not isinstance(project_every, int) or project_every < 0:
         raise ValueError(f"run: project_every={project_every!r} must be an int >= 0 (0: no projection)")
@@ -439,8 +447,26 @@ def run(scene: Scene, t_end: float, *, chunk_steps: int = 50, max_steps: int = 1
         check_writable(checkpoint_dir, 3 * size, "checkpoint_dir")
     if project_every:
         chunk_steps = project_every
+    mesh_context = particle_mesh.on(particle_mesh.choose(scene.state.n, devices))   # fails here on a bad count
+    with mesh_context as mesh:
+        return _run_on(scene, initial, mesh, t_end, chunk_steps, max_steps, dt_min, progress, snapshot_times,
+                       out_dir, on_chunk, first_snapshot, project_every, hooks, checkpoint_every, checkpoint_dir,
+                       divb_limit)
+
+
+def _run_on(scene, initial, mesh, t_end, chunk_steps, max_steps, dt_min, progress, snapshot_times, out_dir,
+            on_chunk, first_snapshot, project_every, hooks, checkpoint_every, checkpoint_dir, divb_limit):
+    """``run`` after its checks, on the particle mesh ``mesh`` (None: one device)."""
     t0 = time.perf_counter()
+    n = scene.state.n
+    if mesh is not None:
+        scene = dataclasses.replace(scene, state=particle_mesh.place(scene.state, n, mesh))
     carry = integrate.prepare(scene) if initial is None else initial
+    carry = particle_mesh.place(carry, n, mesh)
+    if callable(chunk_steps):
+        chunk_steps = chunk_steps(carry)
+        if isinstance(chunk_steps, bool) or not isinstance(chunk_steps, int) or chunk_steps < 1:
+            raise ValueError(f"run: chunk_steps gave {chunk_steps!r}; it must give a positive int")
     # the chunks reuse the carry's buffers (advance_in_place) unless a hook may keep
     # references to it; they start from a copy, so that nothing the caller holds (the
     # scene's arrays, which prepare's carry may share, or ``initial``) is overwritten

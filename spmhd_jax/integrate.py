@@ -366,7 +366,7 @@ def distinct_buffers(carry: Carry) -> Carry:
     seen = set()
 
     def own(a):
-        ptr = a.unsafe_buffer_pointer()
+        ptr = tuple(shard.data.unsafe_buffer_pointer() for shard in a.addressable_shards)
         if ptr in seen:
             return jnp.copy(a)
         seen.add(ptr)

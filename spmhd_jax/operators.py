@@ -32,6 +32,9 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
+from jax.sharding import PartitionSpec as P
+
+from . import devices
 from .box import Box
 
 
@@ -51,19 +54,25 @@ def safe_sqrt(x):
     return jnp.where(pos, jnp.sqrt(jnp.where(pos, x, 1.0)), 0.0)
 
 
+# one element per index from a 1D operand (``gather``)
+_POINT = jax.lax.GatherDimensionNumbers(offset_dims=(), collapsed_slice_dims=(0,), start_index_map=(0,))
+
+
 def gather(arr, j):
     """``arr[..., j]``: the neighbours' values of a per-particle array.
 
     ``j`` must lie in [0, N): the pair loop's ``nb.j`` always does (padding is
     replaced by the particle itself), so the gather is told so (``promise_in_bounds``)
     and XLA adds no bounds mask and select per gathered value, nor wraps negative
-    indices (``wrap_negative_indices=False``: XLA would repeat the wrap's compare, add
-    and select in every gather's fusion); the results are the same bits.
+    indices (XLA would repeat the wrap's compare, add and select in every gather's
+    fusion).  It is ``lax.gather`` itself, the primitive NumPy-style indexing lowers to,
+    because indexing checks the operand's sharding against the context mesh, which a
+    pass inside ``shard_map`` (``devices``) reading whole arrays would fail.
     Scalars are (N,); vectors are passed component-major, (c, N), and gathered one
     component at a time: XLA on CPU gathers and vectorises 1D arrays several times
     faster than rows of an (N, c) array (``docs/performance.md``).
     """
-    take = lambda a: a.at[j].get(mode="promise_in_bounds", wrap_negative_indices=False)
+    take = lambda a: jax.lax.gather(a, j[..., None], _POINT, (1,), mode="promise_in_bounds")
     return take(arr) if arr.ndim == 1 else jnp.stack([take(a) for a in arr])
 
 
@@ -145,18 +154,45 @@ def blocked_neighbour_loop(x, idx, box: Box, body, carry, a_side, *, block=None,
     """
     n = idx.shape[0]
     x_t = x.T
-    B = min(BLOCK if block is None else block, n)
-    n_blocks = -(-n // B)
+    D = devices.axis_size()
+    if D == 1:
+        return _blocks(x_t, x_t, idx, body, carry, a_side, length, jnp.asarray(0, idx.dtype), n, box, block)
+    # each device visits the blocks of its own range of n_own particles (the last range
+    # padded with rows of padding), gathering the b-side values from the whole arrays
+    n_own = -(-n // D)
+    pad = n_own * D - n
+    ext = lambda tree: jax.tree.map(lambda v: jnp.concatenate([v, v[..., -pad:]], axis=-1) if pad else v, tree)
+    spec = lambda tree: jax.tree.map(lambda v: P(*([None] * (v.ndim - 1)), devices.AXIS), tree)
+    rows = jnp.concatenate([idx, jnp.full((pad, idx.shape[1]), n, idx.dtype)]) if pad else idx
+
+    def own(x_t_own, rows, carry, a_side, length):
+        offset = jax.lax.axis_index(devices.AXIS).astype(idx.dtype) * n_own
+        return _blocks(x_t_own, x_t, rows, body, carry, a_side, length, offset, n, box, block)
+
+    out = jax.shard_map(own, in_specs=(spec(x_t), P(devices.AXIS), spec(carry), spec(a_side),
+                                       None if length is None else P(devices.AXIS)),
+                        out_specs=spec(carry), check_vma=False)(
+        ext(x_t), rows, ext(carry), ext(a_side), None if length is None else ext(length))
+    return jax.tree.map(lambda v: v[..., :n], out) if pad else out
+
+
+def _blocks(x_t_own, x_t, idx, body, carry, a_side, length, offset, n, box: Box, block):
+    """The block loop of ``blocked_neighbour_loop`` over the rows ``idx`` of the
+    particles ``offset + [0, len(idx))`` (positions ``x_t_own``, a-side values ``a_side``,
+    accumulators ``carry``), b-side positions ``x_t`` of all ``n`` particles."""
+    n_own = idx.shape[0]
+    B = min(BLOCK if block is None else block, n_own)
+    n_blocks = -(-n_own // B)
     cut = lambda tree, s: jax.tree.map(lambda v: jax.lax.dynamic_slice_in_dim(v, s, B, axis=-1), tree)
 
     def one(k, out):
-        s = jnp.minimum(k * B, n - B)
-        a_index = s + jnp.arange(B, dtype=idx.dtype)
+        s = jnp.minimum(k * B, n_own - B)
+        a_index = offset + s + jnp.arange(B, dtype=idx.dtype)
         a = cut(a_side, s)
         # (N, K) rows are cut and turned slot-major block by block: no transposed copy
         # of the whole list
         rows = jax.lax.dynamic_slice_in_dim(idx, s, B, axis=0).T
-        c = _slot_loop(cut(x_t, s), x_t, rows, a_index, n, box,
+        c = _slot_loop(cut(x_t_own, s), x_t, rows, a_index, n, box,
                        lambda c, nb: body(c, nb, a), cut(carry, s), None if length is None else cut(length, s))
         return jax.tree.map(lambda o, v: jax.lax.dynamic_update_slice_in_dim(o, v, s, axis=-1), out, c)
 

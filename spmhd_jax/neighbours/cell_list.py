@@ -147,9 +147,10 @@ def _stencil_width(runs):
 
 @numba.njit(parallel=True, cache=True)
 def _fill(xs, hs, order, cell_start, ncell, runs0, runs1, runs2, shifts0, shifts1, shifts2,
-          each, size, factor, near_factor, K, pad, cap, idx, count, near_count):
-    """Rows ``idx[a]``, counts and near counts of every particle, parallel over columns
-    (c0, c1) of cells.  ``xs`` (N, 3), ``hs``: positions and h in cell order (``order[i]``
+          each, size, factor, near_factor, K, pad, cap, queried, first, idx, count, near_count):
+    """Rows ``idx[a - first]``, counts and near counts of the particles a in
+    [first, first + len(idx)), parallel over columns (c0, c1) of cells (``queried``: the
+    cells that hold one of them).  ``xs`` (N, 3), ``hs``: positions and h in cell order (``order[i]``
     the particle at cell-order position i); ``cell_start`` the CSR offsets of the cells;
     ``cap`` at least the candidates of any stencil.
 
@@ -162,6 +163,7 @@ def _fill(xs, hs, order, cell_start, ncell, runs0, runs1, runs2, shifts0, shifts
     each in the order visited (a row with more than K partners: the first K visited, near
     ones first)."""
     n0, n1, n2 = ncell[0], ncell[1], ncell[2]
+    n_rows = idx.shape[0]
     half = 0.5 * size
     for col in numba.prange(n0 * n1):
         c0 = col // n1
@@ -177,7 +179,7 @@ def _fill(xs, hs, order, cell_start, ncell, runs0, runs1, runs2, shifts0, shifts
         close = np.empty(cap, np.bool_)
         for c2 in range(n2):
             cell = col * n2 + c2
-            if cell_start[cell] == cell_start[cell + 1]:
+            if not queried[cell]:
                 continue
             M = 0
             for r0 in range(2):
@@ -203,6 +205,9 @@ def _fill(xs, hs, order, cell_start, ncell, runs0, runs1, runs2, shifts0, shifts
                                     bh[M] = hs[ib]
                                     M += 1
             for ia in range(cell_start[cell], cell_start[cell + 1]):
+                a = order[ia]
+                if a < first or a >= first + n_rows:
+                    continue
                 for k in range(3):
                     xa, L, hk, bk, sk = xs[ia, k], size[k], half[k], bx[k], shift[k]
                     if each[k]:
@@ -218,7 +223,6 @@ def _fill(xs, hs, order, cell_start, ncell, runs0, runs1, runs2, shifts0, shifts
                             d = (bk[t] - xa) - sk[t]
                             d2[t] += d * d
                 ha = hs[ia]
-                a = order[ia]
                 for t in range(M):
                     hm = max(ha, bh[t])
                     rm, rn = factor * hm, near_factor * hm
@@ -234,36 +238,39 @@ def _fill(xs, hs, order, cell_start, ncell, runs0, runs1, runs2, shifts0, shifts
                     nn += kept[t] & close[t]
                     nf += kept[t] & ~close[t]
                 na = nn + nf
+                r = a - first
                 if na <= K:
                     for j in range(nn):
-                        idx[a, j] = fnear[j]
+                        idx[r, j] = fnear[j]
                     for j in range(nf):
-                        idx[a, nn + j] = ffar[j]
+                        idx[r, nn + j] = ffar[j]
                     for j in range(na, K):
-                        idx[a, j] = pad
+                        idx[r, j] = pad
                 else:   # overflow: the first K partners visited, near ones first
                     j = 0
-                    for first in (True, False):
+                    for near_pass in (True, False):
                         listed = 0
                         for t in range(M):
                             if kept[t]:
                                 if listed == K:
                                     break
                                 listed += 1
-                                if close[t] == first:
-                                    idx[a, j] = cand[t]
+                                if close[t] == near_pass:
+                                    idx[r, j] = cand[t]
                                     j += 1
-                count[a] = na
-                near_count[a] = nn
+                count[r] = na
+                near_count[r] = nn
 
 
-def rows(x, h, box: Box, factor, K, n_threads, near_factor, out=None):
-    """Padded rows (N, K) int32, true counts (N,) int32 of eq. (1) and near counts (N,)
-    int32, searched with the cell list in ``n_threads`` threads (x float64 (N, ndim), h
-    float64 (N,)).  The near partners, |r_ab| < ``near_factor`` max(h_a, h_b), come first
-    in each row (``near_count`` of them, counted over all partners also where a row is
-    truncated).  ``out``: the three arrays to fill instead of new ones (the output
-    buffers of the FFI call, ``host_ffi``), returned."""
+def rows(x, h, box: Box, factor, K, n_threads, near_factor, out=None, queries=None):
+    """Padded rows (M, K) int32, true counts (M,) int32 of eq. (1) and near counts (M,)
+    int32 of the query particles ``queries`` = (first, last) (all N by default; M =
+    last - first), searched among all N with the cell list in ``n_threads`` threads (x
+    float64 (N, ndim), h float64 (N,)).  The near partners, |r_ab| < ``near_factor``
+    max(h_a, h_b), come first in each row (``near_count`` of them, counted over all
+    partners also where a row is truncated).  A particle's row is the same whatever the
+    query range and the thread count.  ``out``: the three arrays to fill instead of new
+    ones (the output buffers of the FFI call, ``host_ffi``), returned."""
     n, d = x.shape
     ncell, cell = grid(x, h, box, factor)
     order = np.argsort(cell, kind="stable")
@@ -283,12 +290,16 @@ def rows(x, h, box: Box, factor, K, n_threads, near_factor, out=None):
         ncell[k] < 2 * CELLS_PER_RADIUS + 2
         or not np.all((x[:, k] >= box.lo[k]) & (x[:, k] < box.lo[k] + box.size[k])))
         for k in range(3)])
+    first, last = (0, n) if queries is None else queries
+    queried = np.zeros(int(np.prod(ncell)), np.bool_)
+    queried[cell[first:last]] = True
     if out is None:
-        out = np.empty((n, K), np.int32), np.empty(n, np.int32), np.empty(n, np.int32)
+        m = last - first
+        out = np.empty((m, K), np.int32), np.empty(m, np.int32), np.empty(m, np.int32)
     idx, count, near_count = out
     numba.set_num_threads(max(1, min(n_threads, numba.config.NUMBA_NUM_THREADS)))
     _fill(xs, h[order], order.astype(np.int64), cell_start, ncell, runs[0], runs[1], runs[2],
           shifts[0], shifts[1], shifts[2], each, size, float(factor), float(near_factor), int(K), n,
           int(np.diff(cell_start).max(initial=0)) * _stencil_width(runs[0]) * _stencil_width(runs[1])
-          * _stencil_width(runs[2]) + 1, idx, count, near_count)
+          * _stencil_width(runs[2]) + 1, queried, int(first), idx, count, near_count)
     return idx, count, near_count

@@ -19,13 +19,14 @@ from __future__ import annotations
 
 import functools
 import json
-import os
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .. import host_ffi
+from jax.sharding import PartitionSpec as P
+
+from .. import devices, host_ffi
 from ..box import Box
 from . import kdtree
 
@@ -35,24 +36,26 @@ TARGET = "spmhd_native_rows"
 
 def search_threads() -> int:
     """Threads of the host search: the cores this process may use, at most 8."""
-    try:
-        cores = len(os.sched_getaffinity(0))
-    except AttributeError:  # pragma: no cover (not Linux)
-        cores = os.cpu_count() or 1
-    return max(1, min(cores, _MAX_SEARCH_THREADS))
+    return max(1, min(devices.cores(), _MAX_SEARCH_THREADS))
 
 
-def host_rows(x, h, box: Box, factor, K, near_factor, out=None):
-    """Padded rows (N, K) int32, counts of eq. (1) (``factor`` = (1 + s) R) and near
-    counts of eq. (3) (``near_factor`` = R (1 + δ)), near entries first, on the host
-    (x (N, ndim), h (N,) float64): the cell list where ``cell_list.applies``, else the
-    threaded k-d tree.  ``K = 0`` gives the counts alone.  ``out``: three arrays to fill
-    (and return) instead."""
+def host_rows(x, h, box: Box, factor, K, near_factor, out=None, queries=None):
+    """Padded rows (M, K) int32, counts of eq. (1) (``factor`` = (1 + s) R) and near
+    counts of eq. (3) (``near_factor`` = R (1 + δ)), near entries first, of the query
+    particles ``queries`` = (first, last) (all N by default), on the host (x (N, ndim),
+    h (N,) float64): the cell list where ``cell_list.applies``, else the threaded k-d
+    tree (which searches all N and keeps the query range: its rows depend on its thread
+    count, so it keeps the one-device thread count).  ``K = 0`` gives the counts alone.
+    ``out``: three arrays to fill (and return) instead."""
     from . import cell_list   # numba is imported by the native search only
 
+    n = x.shape[0]
+    first, last = (0, n) if queries is None else queries
     if cell_list.applies(x, h, box, factor):
-        return cell_list.rows(x, h, box, factor, K, search_threads(), near_factor, out)
+        threads = max(1, search_threads() * (last - first) // n)
+        return cell_list.rows(x, h, box, factor, K, threads, near_factor, out, (first, last))
     found = kdtree.rows(x, h, box, factor, K, search_threads(), near_factor)
+    found = tuple(f[first:last] for f in found)
     if out is None:
         return found
     for o, f in zip(out, found):
@@ -76,23 +79,29 @@ def _host_spec(attribute: str):
 
 
 def _host_native(args, rets, attrs):
-    """Body of the FFI target: fills ``rets`` = (idx (N, K), count (N,), near_count (N,))
+    """Body of the FFI target: fills ``rets`` = (idx (M, K), count (M,), near_count (M,))
     int32 in place, XLA's own output buffers (a ``pure_callback`` would return new arrays
-    that XLA then copies: one more (N, K) array at the peak), from ``args`` = (x, h) and
-    the search's box and radii (the string attribute ``search``).  Non-finite input or
-    h ≤ 0 gives rows of padding with count = near_count = K + 1 (a failed build)."""
+    that XLA then copies: one more (N, K) array at the peak), from ``args`` = (x, h) of
+    all N particles and, on a particle mesh, the first query particle (the rows are
+    those of particles first … first + M - 1; rows past N are padding), and the search's
+    box and radii (the string attribute ``search``).  Non-finite input or h ≤ 0 gives
+    rows of padding with count = near_count = K + 1 (a failed build)."""
     idx, count, near = rets
     box, factor, near_factor = _host_spec(attrs["search"])
     K = idx.shape[1]
     x = args[0].astype(np.float64, copy=False)
     h = args[1].astype(np.float64, copy=False)
     n = x.shape[0]
+    first = int(args[2]) if len(args) > 2 else 0
     if not (np.all(np.isfinite(x)) and np.all(np.isfinite(h)) and np.all(h > 0)):
         idx[...] = n
         count[...] = K + 1
         near[...] = K + 1
         return
-    host_rows(x, h, box, factor, K, near_factor, (idx, count, near))
+    last = min(first + idx.shape[0], n)
+    real = last - first
+    idx[real:], count[real:], near[real:] = n, 0, 0
+    host_rows(x, h, box, factor, K, near_factor, (idx[:real], count[:real], near[:real]), (first, last))
 
 
 host_ffi.register(TARGET, _host_native)
@@ -113,11 +122,24 @@ class NativeBackend:
         return idx, count, near, None
 
     def rows(self, search, x, h, nl):
-        """(idx, count, near_count, None, False) from the FFI call at (x, h), nl's capacity."""
+        """(idx, count, near_count, None, False) from the FFI call at (x, h), nl's
+        capacity; on a particle mesh (``devices``) every device searches the rows of its
+        own range of particles among all of them."""
         n, K = x.shape[0], nl.capacity
-        shapes = (jax.ShapeDtypeStruct((n, K), jnp.int32), jax.ShapeDtypeStruct((n,), jnp.int32),
-                  jax.ShapeDtypeStruct((n,), jnp.int32))
-        idx, count, near = host_ffi.call(TARGET, shapes, x, h, search=spec(search))
+        shapes = lambda m: (jax.ShapeDtypeStruct((m, K), jnp.int32), jax.ShapeDtypeStruct((m,), jnp.int32),
+                            jax.ShapeDtypeStruct((m,), jnp.int32))
+        D = devices.axis_size()
+        if D == 1:
+            idx, count, near = host_ffi.call(TARGET, shapes(n), x, h, search=spec(search))
+            return idx, count, near, nl.aux, False
+        n_own = -(-n // D)
+
+        def own(x, h):
+            first = jax.lax.axis_index(devices.AXIS).astype(jnp.int32) * n_own
+            return host_ffi.call(TARGET, shapes(n_own), x, h, first, search=spec(search))
+
+        found = jax.shard_map(own, in_specs=(P(), P()), out_specs=P(devices.AXIS), check_vma=False)(x, h)
+        idx, count, near = (f[:n] for f in found)
         return idx, count, near, nl.aux, False
 
     def covers(self, search, h, nl):
