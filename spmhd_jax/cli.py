@@ -29,7 +29,7 @@ import jax
 import numpy as np
 
 from .carry import SimulationError
-from .devices import MIN_PARTICLES_PER_DEVICE, choose, cores, use_cpu_devices
+from .devices import MIN_PARTICLES_PER_DEVICE, choose, cores, initialize, to_host, use_cpu_devices, writes
 from .driver import Hook, RunInterrupted, SnapshotWriteError
 
 
@@ -207,8 +207,19 @@ def _check_advancing(args) -> None:
     the CPU devices exposed (one per core, or ``--devices``) while JAX has not started."""
     if args.devices is not None and args.devices < 1:
         raise CLIError(f"--devices {args.devices}: must be >= 1")
+    processes = 1
+    given = [v is not None for v in (args.coordinator, args.num_processes, args.process_id)]
+    if any(given):
+        if not all(given):
+            raise CLIError("--coordinator, --num-processes and --process-id go together")
+        try:
+            initialize(args.coordinator, args.num_processes, args.process_id)
+        except ValueError as err:
+            raise CLIError(f"--{str(err).replace('_', '-')}") from None
+        processes = args.num_processes
     try:
-        use_cpu_devices(args.devices or cores())
+        # the local devices: --devices counts them over all processes
+        use_cpu_devices(max(1, (args.devices or cores()) // processes))
     except RuntimeError:   # JAX already started (spmhd called in-process): its devices are used
         if args.devices is not None and args.devices > len(jax.devices()):
             raise CLIError(f"--devices {args.devices}: JAX has already started with {len(jax.devices())} "
@@ -270,6 +281,9 @@ def _advance(go, scene, t_end, out, args, name, label):
         _readable([err.snapshot])
         raise
     result.history.insert(0, start.row)
+    result = dataclasses.replace(result, carry=to_host(result.carry))   # every process: a collective
+    if not writes():   # on several processes, process 0 reports and writes the picture
+        return 0
     _readable(result.snapshots)
     n = scene.state.n
     rest = (f"; then {timer.rest_steps} steps in {timer.rest:.2f} s, "
@@ -401,6 +415,11 @@ def _parser():
         p.add_argument("--devices", type=int, default=None, metavar="N",
                        help="devices to decompose the run over (default: one CPU device per core, or every "
                             f"GPU, down to {MIN_PARTICLES_PER_DEVICE} particles per device)")
+        p.add_argument("--coordinator", default=None, metavar="HOST:PORT",
+                       help="run as one of --num-processes processes (jax.distributed), process 0 at HOST:PORT")
+        p.add_argument("--num-processes", type=int, default=None, metavar="N")
+        p.add_argument("--process-id", type=int, default=None, metavar="I",
+                       help="this process's index, 0 … N-1 (process 0 writes the snapshots and pictures)")
         p.add_argument("--progress", action="store_true", help="show a progress bar")
         p.add_argument("--debug", **debug)
 

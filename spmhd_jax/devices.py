@@ -98,7 +98,9 @@ def axis_size() -> int:
 def place(tree, n_particles: int, m: Mesh | None):
     """``tree`` on the devices of ``m``: leaves whose leading axis is the particles split
     along ``AXIS`` (when ``n_particles`` divides over the devices; else replicated, and
-    only the pair passes split), the others replicated.  ``m = None``: unchanged."""
+    only the pair passes split), the others replicated.  ``m = None``: unchanged.  On
+    several processes every process passes the same values (a deterministic set-up, or
+    a snapshot every process reads) and keeps the parts of its own devices."""
     if m is None:
         return tree
     D = m.devices.size
@@ -106,10 +108,55 @@ def place(tree, n_particles: int, m: Mesh | None):
     whole = NamedSharding(m, PartitionSpec())
 
     def put(a):
-        per_particle = getattr(a, "ndim", 0) >= 1 and a.shape[0] == n_particles and n_particles % D == 0
-        return jax.device_put(a, split if per_particle else whole)
+        if not hasattr(a, "shape"):
+            return a
+        per_particle = a.ndim >= 1 and a.shape[0] == n_particles and n_particles % D == 0
+        sharding = split if per_particle else whole
+        if jax.process_count() == 1:
+            return jax.device_put(a, sharding)
+        value = to_host(a)
+        return jax.make_array_from_callback(value.shape, sharding, lambda index: np.asarray(value[index]))
 
     return jax.tree.map(put, tree)
+
+
+def initialize(coordinator: str, num_processes: int, process_id: int) -> None:
+    """Join a run of ``num_processes`` processes (``jax.distributed.initialize``; on CPUs
+    with the gloo collectives), before JAX's backend starts; ``jax.devices()`` then lists
+    every process's devices and ``mesh`` spans them."""
+    if isinstance(num_processes, bool) or not isinstance(num_processes, int) or num_processes < 1:
+        raise ValueError(f"num_processes: {num_processes!r} must be an int >= 1")
+    if isinstance(process_id, bool) or not isinstance(process_id, int) or not 0 <= process_id < num_processes:
+        raise ValueError(f"process_id: {process_id!r} must be an int in [0, {num_processes})")
+    host, _, port = coordinator.rpartition(":")
+    if not host or not port.isdigit():
+        raise ValueError(f"coordinator: {coordinator!r} must be HOST:PORT")
+    jax.config.update("jax_cpu_collectives_implementation", "gloo")
+    jax.distributed.initialize(coordinator, num_processes=num_processes, process_id=process_id)
+
+
+def writes() -> bool:
+    """True in the process that writes a run's files (process 0; the only one without
+    ``jax.distributed``)."""
+    return jax.process_index() == 0
+
+
+def to_host(tree):
+    """``tree`` with every array this process does not hold whole gathered from all
+    processes as NumPy (a collective: every process must call it, in the same order);
+    the other leaves unchanged."""
+    if jax.process_count() == 1:
+        return tree
+    from jax.experimental import multihost_utils
+
+    def get(a):
+        if not isinstance(a, jax.Array) or a.is_fully_addressable:
+            return a
+        if a.is_fully_replicated:
+            return np.asarray(a.addressable_data(0))
+        return np.asarray(multihost_utils.process_allgather(a, tiled=True))
+
+    return jax.tree.map(get, tree)
 
 
 def choose(n_particles: int, requested: int | None = None) -> int:

@@ -4,6 +4,8 @@ from __future__ import annotations
 import jax.numpy as jnp
 import numpy as np
 
+from . import devices
+
 
 def kinetic_energy(state):
     """E_kin = Σ_a ½ m_a |v_a|²."""
@@ -82,12 +84,13 @@ def divb_error(state, fluid, rates):
 
 
 def summary(carry, scene) -> dict:
-    """One row of the run history (python floats)."""
+    """One row of the run history (python floats).  On several processes a collective:
+    every process calls it."""
     s, f = carry.state, carry.fluid
     p = np.asarray(linear_momentum(s))
     mhd_rows = {}
     if scene.config.mhd:
-        eps = np.asarray(divb_error(s, f, carry.rates))
+        eps = np.asarray(devices.to_host(divb_error(s, f, carry.rates)))   # gathered from every process
         q25, q50, q75 = np.percentile(eps, [25, 50, 75])
         mhd_rows = dict(E_mag=float(magnetic_energy(s, f, scene.params)),
                         E_psi=float(psi_energy(s, f, scene.params)),

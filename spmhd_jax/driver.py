@@ -107,7 +107,11 @@ class DivergenceError(SimulationError):
 
 
 def write_restart(path, carry: Carry, scene: Scene, dt_min: float) -> str:
-    """``io.write_snapshot`` with an OSError turned into ``SnapshotWriteError``."""
+    """``io.write_snapshot`` with an OSError turned into ``SnapshotWriteError``.  On
+    several processes every process gathers the carry and process 0 writes it."""
+    carry = particle_mesh.to_host(carry)
+    if not particle_mesh.writes():
+        return str(path)
     try:
         return io.write_snapshot(path, carry, scene, dt_min)
     except OSError as err:
@@ -267,13 +271,14 @@ class Checkpoints(Hook):
     def write(self, carry, scene) -> str:
         final, tmp = self.directory / CHECKPOINT, self.directory / (CHECKPOINT + ".tmp")
         write_restart(tmp, carry, scene, self.dt_min)
-        try:
-            if final.exists():
-                os.replace(final, self.directory / CHECKPOINT_PREV)
-            os.replace(tmp, final)
-            io.fsync_folder(self.directory)
-        except OSError as err:
-            raise SnapshotWriteError(final, carry, err) from err
+        if particle_mesh.writes():
+            try:
+                if final.exists():
+                    os.replace(final, self.directory / CHECKPOINT_PREV)
+                os.replace(tmp, final)
+                io.fsync_folder(self.directory)
+            except OSError as err:
+                raise SnapshotWriteError(final, carry, err) from err
         self.last, self.at = time.monotonic(), int(carry.n_steps)
         self.paths.append(str(final))
         return str(final)
@@ -459,8 +464,10 @@ def _run_on(scene, initial, mesh, t_end, chunk_steps, max_steps, dt_min, progres
     """``run`` after its checks, on the particle mesh ``mesh`` (None: one device)."""
     t0 = time.perf_counter()
     n = scene.state.n
-    if mesh is not None:
-        scene = dataclasses.replace(scene, state=particle_mesh.place(scene.state, n, mesh))
+    if mesh is not None:   # on several processes: the same host values in every process, for prepare
+        state = (jax.tree.map(np.asarray, scene.state) if jax.process_count() > 1
+                 else particle_mesh.place(scene.state, n, mesh))
+        scene = dataclasses.replace(scene, state=state)
     carry = integrate.prepare(scene) if initial is None else initial
     carry = particle_mesh.place(carry, n, mesh)
     if callable(chunk_steps):

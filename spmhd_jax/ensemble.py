@@ -15,12 +15,12 @@ members rebuild together when any one needs it.  A rebuild only adds or drops pa
 outside the kernel support, so a member's trajectory equals its sequential run to
 round-off (tests/test_ensemble.py).
 
-Devices.  ``run(..., devices=jax.devices())`` places the member axis on a 1D mesh with
-``NamedSharding(mesh, P('members'))``; XLA partitions the vmapped program, each device
-running its members, and the rebuild decision becomes one all-reduce of a bool per
-step.  On one CPU host, expose several devices with
-``XLA_FLAGS=--xla_force_host_platform_device_count=K`` set before jax is imported.
-Several GPUs: the same call.  Several hosts: call ``jax.distributed.initialize()`` in
+Devices.  ``run(..., devices=jax.devices())`` splits the members over a 1D mesh of the
+devices, each device running the vmapped program of its own members (``shard_map``), so
+each device decides its own members' shared rebuilds and no step waits for another
+device.  On one CPU host, expose one device per core with ``devices.use_cpu_devices``
+(or ``XLA_FLAGS=--xla_force_host_platform_device_count=K``) before JAX starts.  Several
+GPUs: the same call.  Several hosts: call ``jax.distributed.initialize()`` in
 every process (one per host, same script), then ``jax.devices()`` lists all hosts'
 devices and the same ``run`` spans them; build the ensemble identically in every
 process (it is deterministic given the seeds).
@@ -41,6 +41,8 @@ from .scene import Scene
 from .state import State
 
 AXIS = "members"
+# the device mesh's axis over groups of members (``run(..., devices=)``)
+DEVICE_AXIS = "member_groups"
 
 
 class Ensemble(eqx.Module):
@@ -117,12 +119,19 @@ def make_ensemble(scene: Scene, params=None, seeds=None, v_noise: float = 0.01, 
 
 
 @functools.lru_cache(maxsize=32)
-def _batched_run(config, n_steps, checkpoint, shared_rebuild):
+def _batched_run(config, n_steps, checkpoint, shared_rebuild, mesh=None):
     """The jitted, vmapped run for these static options, built once per combination (a
-    new ``jax.jit`` wrapper per call would recompile the whole run on every call)."""
+    new ``jax.jit`` wrapper per call would recompile the whole run on every call); on
+    ``mesh`` every device runs the vmapped program of its own members (``shard_map``)."""
     axis = AXIS if shared_rebuild else None
-    return jax.jit(jax.vmap(lambda s, p, nl: integrate.run_steps(s, p, config, nl, n_steps, checkpoint=checkpoint,
-                                                         batch_axis=axis), axis_name=AXIS))
+    batched = jax.vmap(lambda s, p, nl: integrate.run_steps(s, p, config, nl, n_steps, checkpoint=checkpoint,
+                                                            batch_axis=axis), axis_name=AXIS)
+    if mesh is None:
+        return jax.jit(batched)
+    from jax.sharding import PartitionSpec
+
+    spec = PartitionSpec(DEVICE_AXIS)
+    return jax.jit(jax.shard_map(batched, mesh=mesh, in_specs=spec, out_specs=spec, check_vma=False))
 
 
 def run(ensemble: Ensemble, n_steps: int, *, checkpoint=False, shared_rebuild: bool = True, devices=None):
@@ -134,17 +143,17 @@ def run(ensemble: Ensemble, n_steps: int, *, checkpoint=False, shared_rebuild: b
     (``jax.grad`` of a function of the result works)."""
     if isinstance(n_steps, bool) or not isinstance(n_steps, int) or n_steps < 1:
         raise ValueError(f"ensemble.run: n_steps={n_steps!r} must be an int >= 1")
-    fn = _batched_run(ensemble.config, n_steps, checkpoint, shared_rebuild)
     args = (ensemble.state, ensemble.params, ensemble.nl)
     if devices is None:
-        return fn(*args)
+        return _batched_run(ensemble.config, n_steps, checkpoint, shared_rebuild)(*args)
     from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
     devices = list(devices)
     if not devices or ensemble.size % len(devices):
         raise ValueError(f"ensemble.run: {ensemble.size} members do not divide over {len(devices)} devices")
-    sharding = NamedSharding(Mesh(np.array(devices), (AXIS,)), PartitionSpec(AXIS))
-    out = fn(*jax.device_put(args, sharding))
+    mesh = Mesh(np.array(devices), (DEVICE_AXIS,))
+    fn = _batched_run(ensemble.config, n_steps, checkpoint, shared_rebuild, mesh)
+    out = fn(*jax.device_put(args, NamedSharding(mesh, PartitionSpec(DEVICE_AXIS))))
     jax.block_until_ready(out)
     jax.effects_barrier()  # the host neighbour callbacks must finish before the devices are torn down
     return out

@@ -63,3 +63,43 @@ def test_too_many_devices_is_one_line():
     assert devices.choose(10, None) == 1                  # a small problem stays on one device
     assert cli.main(["run", "orszag-tang", "--devices", "0"]) == 2
     assert cli.main(["run", "orszag-tang", "--set", "ndim=2", "--set", "nx=16", "--devices", str(have + 1)]) == 2
+
+
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_two_processes_on_loopback_write_the_single_process_snapshot(tmp_path):
+    """``spmhd run`` as two processes (jax.distributed on 127.0.0.1, one CPU device each)
+    writes the snapshot of the single-process run (measured: equal bit for bit)."""
+    args = ["run", "orszag-tang", "--set", "nx=32", "--set", "nz=24", "--set", "lattice=close_packed",
+            "--t-end", "0.05"]
+    spmhd = [sys.executable, "-m", "spmhd_jax.cli"]
+    env = dict(os.environ, PYTHONPATH=str(HERE.parent) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    port = _free_port()
+    procs = [subprocess.Popen(spmhd + args + ["--out", str(tmp_path / "two"), "--coordinator", f"127.0.0.1:{port}",
+                                              "--num-processes", "2", "--process-id", str(i)],
+                              stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
+             for i in (0, 1)]
+    try:
+        outs = [p.communicate(timeout=120)[0] for p in procs]
+    finally:
+        for p in procs:
+            p.kill()
+    assert [p.returncode for p in procs] == [0, 0], outs[0][-2000:] + outs[1][-2000:]
+    assert "on 2 devices" in outs[0]
+    one = subprocess.run(spmhd + args + ["--out", str(tmp_path / "one"), "--devices", "1"], capture_output=True,
+                         text=True, timeout=300, env=env)
+    assert one.returncode == 0, one.stderr[-2000:]
+    a, b = np.load(tmp_path / "two" / "snap_final.npz"), np.load(tmp_path / "one" / "snap_final.npz")
+    assert sorted(a.files) == sorted(b.files)
+    for k in b.files:
+        if b[k].dtype.kind == "f":
+            scale = max(float(np.abs(b[k]).max()), 1e-300)
+            assert float(np.abs(a[k] - b[k]).max()) <= 1e-8 * scale, k
+        else:
+            np.testing.assert_array_equal(a[k], b[k])

@@ -42,8 +42,8 @@ def test_two_member_ensemble_on_two_host_devices_matches_sequential_runs():
     (XLA_FLAGS set before jax is imported, in a subprocess), against each member's
     sequential run: max |Δ| relative to max |q| of x, v, u measured 0 (bit-identical
     here; asserted 1e-12, since a shared rebuild may change the summation order).
-    Every member has the shared schedule's rebuild count (measured 29 | 29 against 29
-    and 28 sequentially: ≥ each member's own)."""
+    Each device shares the rebuilds of its own members only: with one member per device,
+    each member rebuilds as in its sequential run (measured 29 | 28, as sequentially)."""
     env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2", PYTHONPATH=str(ROOT))
     proc = subprocess.run([sys.executable, "-c", _SCRIPT], env=env, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr[-3000:]
@@ -51,7 +51,7 @@ def test_two_member_ensemble_on_two_host_devices_matches_sequential_runs():
     out = json.loads(line[len("RESULT "):])
     assert out["devices"] == 2 and out["codes"] == [0, 0]
     assert max(out["dx"] + out["dv"] + out["du"]) <= 1e-12, out
-    assert out["builds"][0] == out["builds"][1] >= max(out["seq_builds"]), out
+    assert out["builds"] == out["seq_builds"], out
 
 
 def test_bad_ensemble_input_raises():
