@@ -17,6 +17,7 @@ nav:
       - Command line: cli.md
       - Gradients: gradients.md
       - Ensembles: ensembles.md
+      - Cores, GPUs and machines: devices.md
       - File formats: formats.md
   - Method:
       - The discrete equations: equations.md
