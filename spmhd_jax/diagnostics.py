@@ -1,10 +1,9 @@
 """Global diagnostics: energies, momenta, and error norms against reference solutions."""
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 import numpy as np
-
-from . import devices
 
 
 def kinetic_energy(state):
@@ -83,24 +82,33 @@ def divb_error(state, fluid, rates):
     return jnp.where(Bmag > 0, fluid.h * jnp.abs(rates.divB) / jnp.where(Bmag > 0, Bmag, 1.0), 0.0)
 
 
-def summary(carry, scene) -> dict:
-    """One row of the run history (python floats).  On several processes a collective:
-    every process calls it."""
+def _summary_values(carry, params, config) -> dict:
+    """The scalars of ``summary`` as arrays, in one program (``summary_values``)."""
     s, f = carry.state, carry.fluid
-    p = np.asarray(linear_momentum(s))
-    mhd_rows = {}
-    if scene.config.mhd:
-        eps = np.asarray(devices.to_host(divb_error(s, f, carry.rates)))   # gathered from every process
-        q25, q50, q75 = np.percentile(eps, [25, 50, 75])
-        mhd_rows = dict(E_mag=float(magnetic_energy(s, f, scene.params)),
-                        E_psi=float(psi_energy(s, f, scene.params)),
-                        divB_mean=float(eps.mean()), divB_q25=float(q25), divB_median=float(q50),
-                        divB_q75=float(q75), divB_max=float(eps.max()))
-    return dict(
-        time=float(s.time), step=int(carry.n_steps), dt=float(carry.dt),
-        E_kin=float(kinetic_energy(s)), E_th=float(thermal_energy(s)),
-        E_tot=float(total_energy(s, scene.config, f, scene.params)), **mhd_rows,
-        px=float(p[0]), py=float(p[1]), pz=float(p[2]),
-        mean_alpha=float(jnp.mean(s.alpha)),
-        mean_neighbours=float(jnp.mean(jnp.minimum(carry.nl.count, carry.nl.capacity))),
-    )
+    p = linear_momentum(s)
+    out = dict(time=s.time, step=carry.n_steps, dt=carry.dt, E_kin=kinetic_energy(s), E_th=thermal_energy(s),
+               E_tot=total_energy(s, config, f, params), px=p[0], py=p[1], pz=p[2], mean_alpha=jnp.mean(s.alpha),
+               mean_neighbours=jnp.mean(jnp.minimum(carry.nl.count, carry.nl.capacity)))
+    if config.mhd:
+        eps = divb_error(s, f, carry.rates)
+        q25, q50, q75 = jnp.percentile(eps, jnp.asarray([25.0, 50.0, 75.0]))
+        out.update(E_mag=magnetic_energy(s, f, params), E_psi=psi_energy(s, f, params), divB_mean=jnp.mean(eps),
+                   divB_q25=q25, divB_median=q50, divB_q75=q75, divB_max=jnp.max(eps))
+    return out
+
+
+summary_values = jax.jit(_summary_values, static_argnames=("config",))
+
+# the order of a history row's columns
+_COLUMNS = ("time", "step", "dt", "E_kin", "E_th", "E_tot", "E_mag", "E_psi", "divB_mean", "divB_q25",
+            "divB_median", "divB_q75", "divB_max", "px", "py", "pz", "mean_alpha", "mean_neighbours")
+
+
+def summary(carry, scene) -> dict:
+    """One row of the run history (python floats; ``step`` an int), computed in one
+    compiled program: the time, step and Δt, the energies (and with MHD the magnetic and
+    ψ energies and the mean, quartiles and maximum of ε_divB), the linear momentum, the
+    mean α and the mean neighbour count.  On several processes a collective: every
+    process calls it."""
+    values = jax.device_get(summary_values(carry, scene.params, scene.config))
+    return {k: (int(values[k]) if k == "step" else float(values[k])) for k in _COLUMNS if k in values}
