@@ -90,9 +90,10 @@ import numpy as np
 
 from spmhd_jax.box import Box
 from spmhd_jax.riemann import wave_pattern
-from spmhd_jax.setups.lattice import KINDS, choose_cells, lattice_points
+from spmhd_jax.setups.lattice import choose_cells, lattice_points
 
 __all__ = [
+    "LATTICES",
     "PrimitiveState",
     "SOD",
     "BRIO_WU",
@@ -110,36 +111,44 @@ __all__ = [
 _SQRT3_2 = np.sqrt(3.0) / 2.0
 _SQRT2_3 = np.sqrt(2.0 / 3.0)
 
+#: Tube lattices, the default first: ``close_packed_x`` (rows along x), ``cubic``,
+#: ``close_packed`` (rows/layers parallel to the interface).
+LATTICES = ("close_packed_x", "cubic", "close_packed")
+
 
 def _frame(lattice: str, ndim: int):
-    """Shock-tube lattice frame: close-packed planes are parallel to the interface.
+    """Shock-tube lattice frame.
 
-    Returns ``(f_x, f_t, even_t)``: plane spacing along x in units of the
-    nearest-neighbour distance ``a``, transverse spacings in units of ``a`` and
+    Returns ``(f_x, f_t, even_t)``: the x cell spacing in units of the
+    nearest-neighbour distance ``a``, the transverse spacings in units of ``a`` and
     whether each transverse count must be even.  cubic: ``1, (1, 1)``.
-    close_packed 2D: rows of constant x spaced ``(sqrt(3)/2) a``, sites ``a`` apart in
-    y, alternate rows shifted ``a/2``.  close_packed 3D: hcp layers of constant x
-    spaced ``sqrt(2/3) a``; within a layer rows along y (sites ``a`` apart) spaced
-    ``(sqrt(3)/2) a`` in z (even number of rows).
+    close_packed_x: rows along x (sites ``a`` apart), spaced ``(sqrt(3)/2) a`` in y
+    and, in 3D, layers spaced ``sqrt(2/3) a`` in z (even counts: the row and layer
+    alternations are periodic).  close_packed 2D: rows of constant x spaced
+    ``(sqrt(3)/2) a``, sites ``a`` apart in y, alternate rows shifted ``a/2``.
+    close_packed 3D: hcp layers of constant x spaced ``sqrt(2/3) a``; within a layer
+    rows along y (sites ``a`` apart) spaced ``(sqrt(3)/2) a`` in z (even number of rows).
     """
     if lattice == "cubic" or ndim == 1:
         return 1.0, (1.0,) * (ndim - 1), (False,) * (ndim - 1)
+    if lattice == "close_packed_x":
+        return 1.0, (_SQRT3_2, _SQRT2_3)[: ndim - 1], (True,) * (ndim - 1)
     if ndim == 2:
         return _SQRT3_2, (1.0,), (False,)
     return _SQRT2_3, (1.0, _SQRT3_2), (False, True)
 
 
-def _default_layers(sL: float, sR: float, even: bool) -> int:
+def _default_layers(sL: float, sR: float, even: bool, n_min: int = 6) -> int:
     """Default number of left rows across a transverse axis.
 
-    The coarser lattice gets ``n_c`` rows, ``n_c = 6, 7, ..., 12`` (even only, when
-    ``even``), the finer one the count that fits best; the first ``n_c`` for which the
-    right lattice's transverse spacing ``W / n_R`` is within 1% of its nominal
-    ``sR`` is taken, else the best of them.  (6 rows when the counts fit exactly,
-    e.g. 12 | 6 for the 3D density ratio 8.)
+    The coarser lattice gets ``n_c`` rows, ``n_c = n_min, n_min + 1, ..., n_min + 6``
+    (even only, when ``even``), the finer one the count that fits best; the first
+    ``n_c`` for which the right lattice's transverse spacing ``W / n_R`` is within 1% of
+    its nominal ``sR`` is taken, else the best of them.  (``n_min`` rows when the
+    counts fit exactly, e.g. 12 | 6 for the 3D density ratio 8 on a cubic lattice.)
     """
     best = None
-    for n_c in range(6, 13, 2 if even else 1):
+    for n_c in range(n_min, n_min + 7, 2 if even else 1):
         if sR >= sL:
             nL = choose_cells(n_c * sR, sL, even=even)
         else:
@@ -154,6 +163,15 @@ def _default_layers(sL: float, sR: float, even: bool) -> int:
     return best[1]
 
 
+def _min_rows(f_t: float, even: bool) -> int:
+    """Fewest default rows of the coarser lattice across a transverse axis: 6, and at
+    least 5 of its nearest-neighbour distances ``a`` (rows ``f_t a`` apart), so that
+    a kernel of ``h ~ hfact (m/rho)^(1/ndim)`` fits the periodic width with room for
+    the neighbour search's skin; even when the lattice needs it."""
+    n = max(6, int(np.ceil(5.0 / f_t - 1e-12)))
+    return n + (n % 2) if even else n
+
+
 def _nn_distance(lattice: str, s) -> float:
     """Nearest-neighbour distance of a lattice with shock-tube-frame spacings ``s``
     (slightly distorted close-packed lattices included)."""
@@ -161,6 +179,13 @@ def _nn_distance(lattice: str, s) -> float:
     ndim = s.size
     if lattice == "cubic" or ndim == 1:
         return float(s.min())
+    if lattice == "close_packed_x":
+        a, b = s[0], s[1]  # along the rows (x), row spacing (y)
+        nn = min(a, np.hypot(a / 2, b))
+        if ndim == 3:  # B layers shifted (a/2, b/3), spaced c in z
+            c = s[2]
+            nn = min(nn, np.sqrt((a / 2) ** 2 + (b / 3) ** 2 + c**2), np.hypot(2 * b / 3, c))
+        return float(nn)
     if ndim == 2:  # rows of constant x spaced s[0], sites s[1] apart, alternate shift s[1]/2
         return float(min(s[1], np.hypot(s[1] / 2, s[0])))
     c, a, b = s  # x: layer spacing; y: along rows; z: row spacing
@@ -169,14 +194,91 @@ def _nn_distance(lattice: str, s) -> float:
     )
 
 
+def _interface_gap(lattice: str, sLx: float, sRx: float, ndim: int) -> float:
+    """x distance between the last left and the first right x-plane: ``(s_L + s_R)/4``
+    for close_packed_x (its projected x-planes are half a row spacing apart and the
+    outermost sit a quarter spacing from the block's ends), ``(s_L + s_R)/2`` otherwise."""
+    if lattice == "close_packed_x" and ndim > 1:
+        return 0.25 * (sLx + sRx)
+    return 0.5 * (sLx + sRx)
+
+
+#: Density ratio (finer / coarser block) below which a 2D ``close_packed_x`` tube gives
+#: the coarser block every row of the finer one, above which every other row: the two
+#: anisotropies ``q`` and ``q / (2 sqrt(3))`` (see :func:`_mirror_rows_2d`) are equal here.
+_ROW_STEP_SWITCH = float(np.sqrt(2.0 * np.sqrt(3.0)))
+
+
+def _mirror_rows_2d(left, right, a_L: float, hfact: float, n_rows):
+    """Transverse layout of a 2D ``close_packed_x`` tube (module docstring).
+
+    The denser (finer) block is the hexagonal lattice with rows along x, rows
+    ``b_f = (sqrt(3)/2) a_f`` apart; the other (coarser) block puts its rows on the
+    finer block's rows: on every row, with the same alternation, when
+    ``q = rho_fine / rho_coarse < sqrt(2 sqrt(3))``, else on every other row with one
+    x-phase (``row_step`` 1 or 2).  Its along-row spacing follows from equal masses,
+    ``a_c = q a_f / row_step``.  ``n_rows`` is the left block's row count (None: the
+    fewest with at least 6 coarse rows, an even number of fine rows and a width
+    ``W >= 5 hfact (m / rho_coarse)^(1/2)``).
+
+    Returns ``(s_L, s_R, rows_L, rows_R, row_step)`` with ``s = (a, b)``.
+    """
+    left_fine = left.rho >= right.rho
+    q = left.rho / right.rho if left_fine else right.rho / left.rho
+    step = 1 if q < _ROW_STEP_SWITCH else 2
+    # a_L is the left block's along-row spacing, fine or coarse
+    a_f = a_L if left_fine else a_L * step / q
+    a_c = a_f * q / step
+    b_f = _SQRT3_2 * a_f
+    b_c = step * b_f
+    if n_rows is None:
+        m = (left.rho if left_fine else right.rho) * a_f * b_f
+        w_min = 5.0 * hfact * np.sqrt(m / min(left.rho, right.rho))
+        n_f = max(6 * step, int(np.ceil(w_min / b_f - 1e-9)))
+        n_f += n_f % 2
+    else:
+        n_f = n_rows if left_fine else n_rows * step
+        if n_f % 2 or n_f % step:
+            need = "an even number" if left_fine or step == 1 else "any number"
+            raise ValueError(
+                f"transverse_layers={n_rows!r}; a 2D close_packed_x tube with density ratio {q:.4g} needs "
+                f"{need} of left rows (the finer block's rows must alternate periodically)"
+            )
+    n_c = n_f // step
+    fine, coarse = ((a_f, b_f), n_f), ((a_c, b_c), n_c)
+    (sL, nL), (sR, nR) = (fine, coarse) if left_fine else (coarse, fine)
+    return np.array(sL), np.array(sR), nL, nR, step
+
+
+def _block_nn(lattice: str, s, row_step: int, coarse: bool) -> float:
+    """Nearest-neighbour distance of one block: :func:`_nn_distance`, or ``min(a, b)``
+    for the rectangular coarser block of a 2D ``close_packed_x`` tube (``row_step = 2``)."""
+    if row_step == 2 and coarse:
+        return float(np.min(s))
+    return _nn_distance(lattice, s)
+
+
+def _block_points(lattice: str, lo, s, cells, rect_phase: float | None = None) -> np.ndarray:
+    """Sites of one block: :func:`_points`, or with ``rect_phase`` a rectangular block
+    of one x-phase (the coarser block of a 2D ``close_packed_x`` tube with
+    ``row_step = 2``): ``x = lo_x + (i + rect_phase) a``, ``y = lo_y + (k + 1/4) b``,
+    i.e. on every other row of the finer block."""
+    if rect_phase is None:
+        return _points(lattice, lo, s, cells)
+    i, k = np.meshgrid(np.arange(cells[0]), np.arange(cells[1]), indexing="ij")
+    return np.stack([lo[0] + (i.ravel() + rect_phase) * s[0], lo[1] + (k.ravel() + 0.25) * s[1]], axis=-1)
+
+
 def _points(lattice: str, lo, s, cells, first_phase: int = 0) -> np.ndarray:
     """Lattice sites in the shock-tube frame (see :func:`_frame`).
 
-    ``first_phase = 1`` starts the x stacking with a B row/layer (close-packed only).
+    ``first_phase = 1`` starts the x stacking with a B row/layer (close_packed only).
     """
     ndim = len(lo)
     if lattice == "cubic" or ndim == 1:
         return lattice_points("cubic", lo, s, cells)
+    if lattice == "close_packed_x":  # the library's close-packed lattice: rows along x
+        return lattice_points("close_packed", lo, s, cells)
     if first_phase % 2:  # one extra plane in front, then drop it
         lo1 = [lo[0] - s[0], *lo[1:]]
         pts = _points(lattice, lo1, s, [cells[0] + 1, *cells[1:]])
@@ -388,7 +490,7 @@ class ShockTubeIC:
     x_interface: float
     x_min: float
     x_max: float
-    lattice: str = "cubic"
+    lattice: str = "close_packed_x"
     hfact: float = 1.2
     spacing_left: tuple[float, ...] = field(default=())
     spacing_right: tuple[float, ...] = field(default=())
@@ -396,6 +498,7 @@ class ShockTubeIC:
     cells_right: tuple[int, ...] = field(default=())
     seam_offset: float = 0.0
     boundary: str = "periodic"
+    row_step: int = 0
 
     @property
     def ndim(self) -> int:
@@ -469,7 +572,7 @@ def shock_tube(
     x_min: float = -0.5,
     x_max: float = 0.5,
     x_interface: float = 0.0,
-    lattice: str = "cubic",
+    lattice: str = "close_packed_x",
     hfact: float = 1.2,
     transverse_layers: int | Sequence[int] | None = None,
     boundary: str = "periodic",
@@ -536,8 +639,8 @@ def shock_tube(
         raise ValueError(f"x_min={x_min}, x_max={x_max}; allowed: finite with x_min < x_max")
     if not (np.isfinite(x_interface) and x_min < x_interface < x_max):
         raise ValueError(f"x_interface={x_interface}; allowed: x_min < x_interface < x_max = ({x_min}, {x_max})")
-    if lattice not in KINDS:
-        raise ValueError(f"lattice={lattice!r}; allowed: {', '.join(repr(k) for k in KINDS)}")
+    if lattice not in LATTICES:
+        raise ValueError(f"lattice={lattice!r}; allowed: {', '.join(repr(k) for k in LATTICES)}")
     hfact_f = float(hfact)
     if not (np.isfinite(hfact_f) and hfact_f > 0):
         raise ValueError(f"hfact={hfact!r}; allowed: finite and > 0")
@@ -567,15 +670,20 @@ def shock_tube(
     cells_L = [n_xL]
     cells_R = [0]
     sR = np.empty(ndim)
-    for k in range(1, ndim):
+    row_step = 0
+    if lattice == "close_packed_x" and ndim == 2:
+        sL, sR, nL, nR, row_step = _mirror_rows_2d(left, right, a_L, hfact_f, None if layers is None else layers[0])
+        cells_L.append(nL)
+        cells_R.append(nR)
+    for k in range(1, ndim if row_step == 0 else 1):
         ev = even_t[k - 1]
         if layers is None:
-            nL = _default_layers(sL[k], sR_nom[k], ev)
+            nL = _default_layers(sL[k], sR_nom[k], ev, _min_rows(f_t[k - 1], ev))
         else:
             nL = layers[k - 1]
             if ev and nL % 2:
                 raise ValueError(
-                    f"transverse_layers={transverse_layers!r}; the close_packed lattice needs an even "
+                    f"transverse_layers={transverse_layers!r}; the {lattice} lattice needs an even "
                     f"number of rows along axis {k} (allowed: even integers >= 2)"
                 )
         W = nL * sL[k]
@@ -595,11 +703,12 @@ def shock_tube(
         n_xR = nq
         seam_offset = 0.0
     else:
-        # the end planes are half a plane spacing from each block edge, so the seam's x gap
-        # is (sL + sR)/2 + seam_offset; never let it be tighter than the main interface's
-        # gap or the finer plane spacing, whichever is smaller
-        near_gap = 0.5 * (sL[0] + sR[0])
-        nn_fine = min(_nn_distance(lattice, sL), _nn_distance(lattice, sR))
+        # the seam's x gap is the main interface's (_interface_gap) + seam_offset; never
+        # let it be tighter than the main interface's gap or the finer nn distance,
+        # whichever is smaller
+        near_gap = _interface_gap(lattice, sL[0], sR[0], ndim)
+        nn_fine = min(_block_nn(lattice, sL, row_step, left.rho < right.rho),
+                      _block_nn(lattice, sR, row_step, right.rho < left.rho))
         allowed_dev = min(0.0, nn_fine - near_gap)
         cands = [n for n in (int(np.floor(q)), int(np.ceil(q))) if n >= 1 and L - n * sR[0] >= allowed_dev]
         if not cands:
@@ -619,10 +728,13 @@ def shock_tube(
         hi=(x_interface + (n_xR * sR[0] if fixed else L), *[0.5 * w for w in W]),
         periodic=(not fixed,) + (True,) * (ndim - 1),
     )
-    xL = _points(lattice, [x_interface - L_left, *lo_t], sL, cells_L)
+    rect_L = 0.75 if row_step == 2 and left.rho < right.rho else None   # the coarser block: last plane a/4
+    rect_R = 0.25 if row_step == 2 and right.rho <= left.rho else None  # before / first plane a/4 after x_i
+    xL = _block_points(lattice, [x_interface - L_left, *lo_t], sL, cells_L, rect_L)
     # close-packed: the right block continues the left's row/layer alternation
     # (ABAB...), so equal densities give one perfect lattice across the interface
-    xR = _points(lattice, [x_interface, *lo_t], sR, cells_R, first_phase=n_xL % 2)
+    xR = (_block_points(lattice, [x_interface, *lo_t], sR, cells_R, rect_R) if rect_R is not None
+          else _points(lattice, [x_interface, *lo_t], sR, cells_R, first_phase=n_xL % 2))
     x = np.concatenate([xL, xR], axis=0)
     # right sites past x_interface + L (only when seam_offset < 0) wrap to the far seam
     if not fixed:
@@ -661,6 +773,7 @@ def shock_tube(
         cells_right=tuple(int(c) for c in cells_R),
         seam_offset=seam_offset,
         boundary=boundary,
+        row_step=row_step,
     )
 
 

@@ -39,7 +39,7 @@ DEFAULTS = {
     "x_min": -0.5,
     "x_max": 0.5,
     "x_interface": 0.0,
-    "lattice": "cubic",
+    "lattice": "close_packed_x",   # or 'cubic', 'close_packed' (setups.shocktube.LATTICES)
     "boundary": "auto",   # 'periodic' (the double tube), 'fixed' (boundary particles), 'auto'
     "transverse_layers": 0,
     "kernel": "m4",
