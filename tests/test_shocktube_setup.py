@@ -30,12 +30,18 @@ def periodic_nn(ic: ShockTubeIC, k=1):
     return d[:, 1:]
 
 
-def lattice_nn(ic: ShockTubeIC, s):
+def lattice_nn(ic: ShockTubeIC, s, coarse=False):
     """Nearest-neighbour distance of a (possibly slightly distorted) lattice with
-    plane spacings s in the shock-tube frame."""
+    cell spacings s in the shock-tube frame (``coarse``: the 2D close_packed_x block
+    whose rows lie on every ``row_step``-th row of the other)."""
     s = np.asarray(s)
-    if ic.lattice == "cubic" or ic.ndim == 1:
+    if ic.lattice == "cubic" or ic.ndim == 1 or (coarse and ic.row_step == 2):
         return s.min()
+    if ic.lattice == "close_packed_x":  # rows along x: sites s[0] apart, rows s[1] apart, shifted s[0]/2
+        nn = min(s[0], np.hypot(s[0] / 2, s[1]))
+        if ic.ndim == 3:
+            nn = min(nn, np.sqrt((s[0] / 2) ** 2 + (s[1] / 3) ** 2 + s[2] ** 2), np.hypot(2 * s[1] / 3, s[2]))
+        return nn
     if ic.ndim == 2:  # rows of constant x spaced s[0], sites s[1] apart, shifted s[1]/2
         return min(s[1], np.hypot(s[1] / 2, s[0]))
     c, a, b = s  # x: layer spacing, y: along rows, z: row spacing
@@ -61,6 +67,12 @@ CONFIGS = [
     (*SOD, 1.4, 2, "close_packed", 24, 0.0),
     (*SOD, 1.4, 3, "cubic", 16, 0.0),
     (*SOD, 1.4, 3, "close_packed", 16, -0.1),
+    (*SOD, 1.4, 2, "close_packed_x", 24, 0.0),
+    (*SOD, 1.4, 3, "close_packed_x", 16, 0.0),
+    (PrimitiveState(1.0, 1.0), PrimitiveState(0.3, 0.2), 1.4, 2, "close_packed_x", 20, 0.1),
+    (PrimitiveState(1.0, 1.0), PrimitiveState(0.7, 0.2), 1.4, 2, "close_packed_x", 20, 0.0),
+    (PrimitiveState(0.125, 0.1), PrimitiveState(1.0, 1.0), 1.4, 2, "close_packed_x", 12, 0.0),
+    (PrimitiveState(0.5, 1.0), PrimitiveState(1.7, 0.2), 1.4, 3, "close_packed_x", 16, 0.05),
     (*BRIO_WU, 5 / 3, 3, "cubic", 16, 0.0),
     (PrimitiveState(1.0, 1.0), PrimitiveState(0.3, 0.2), 1.4, 1, "cubic", 30, 0.1),
     (PrimitiveState(1.0, 1.0), PrimitiveState(0.3, 0.2), 1.4, 2, "close_packed", 20, 0.1),
@@ -98,13 +110,26 @@ def test_number_density_exact(ic):
     assert abs(ic.seam_offset) < sRx
 
 
+def _block_bonds(ic, s, coarse):
+    """(coordination, longest of those bonds) of one block's bulk lattice."""
+    s = np.asarray(s)
+    if ic.lattice == "cubic" or ic.ndim == 1:
+        return 2 * ic.ndim, s.max()
+    if coarse and ic.row_step == 2:  # rectangular
+        return 4, s.max()
+    if coarse and ic.row_step == 1:  # hexagonal stretched along the rows
+        return 6, max(s[0], np.hypot(s[0] / 2, s[1]))
+    return (6 if ic.ndim == 2 else 12), None
+
+
 def test_tiling_no_overlaps_or_gaps(ic):
     """Bulk particles see their own lattice (full coordination across the periodic
     walls); nothing anywhere is closer than the finer lattice's nn distance."""
-    nnL = lattice_nn(ic, ic.spacing_left)
-    nnR = lattice_nn(ic, ic.spacing_right)
-    coord = {1: 2, 2: 4 if ic.lattice == "cubic" else 6, 3: 6 if ic.lattice == "cubic" else 12}[ic.ndim]
-    d = periodic_nn(ic, k=coord)
+    coarse_L = ic.row_step > 0 and ic.left.rho < ic.right.rho
+    coarse_R = ic.row_step > 0 and ic.right.rho <= ic.left.rho
+    nnL = lattice_nn(ic, ic.spacing_left, coarse_L)
+    nnR = lattice_nn(ic, ic.spacing_right, coarse_R)
+    d = periodic_nn(ic, k=12)
     isL, isR = side_masks(ic)
     L = ic.x_max - ic.x_min
     sx = max(ic.spacing_left[0], ic.spacing_right[0])
@@ -114,20 +139,17 @@ def test_tiling_no_overlaps_or_gaps(ic):
     np.testing.assert_allclose(d[bulk & isL, 0], nnL, rtol=1e-10)
     np.testing.assert_allclose(d[bulk & isR, 0], nnR, rtol=1e-10)
     # no gaps: the coord nearest neighbours are within the lattice's largest nn bond
-    if ic.lattice == "cubic" or ic.ndim == 1:
-        bondL, bondR = max(ic.spacing_left), max(ic.spacing_right)
-    else:
-        bondL = bondR = None
-    if bondL is not None:
-        assert d[bulk & isL, -1].max() <= bondL * (1 + 1e-10)
-        assert d[bulk & isR, -1].max() <= bondR * (1 + 1e-10)
-    else:  # close-packed: the 6 / 12 neighbours are all within a few % of a
-        assert d[bulk & isL, -1].max() <= nnL * (1 + 1e-10)  # left lattice is undistorted
-        assert d[bulk & isR, -1].max() <= nnR * 1.2
+    # (close-packed: all within a few % of a; an undistorted left lattice exactly)
+    for side, s, nn, coarse in ((isL, ic.spacing_left, nnL, coarse_L), (isR, ic.spacing_right, nnR, coarse_R)):
+        coord, bond = _block_bonds(ic, s, coarse)
+        if bond is None:
+            bond = nn * (1 + 1e-10 if side is isL and not coarse_R else 1.2)
+        assert d[bulk & side, coord - 1].max() <= bond * (1 + 1e-10)
     # no overlaps anywhere (main interface and far seam included): nothing closer than
-    # the finer lattice's nn distance or the plane gap (s_L + s_R)/2 at the interface
-    # (the latter only matters for close-packed, whose plane spacing is < its nn distance)
-    near_gap = 0.5 * (ic.spacing_left[0] + ic.spacing_right[0])
+    # the finer lattice's nn distance or the x gap between the outermost planes at the
+    # interface ((s_L + s_R)/2; (s_L + s_R)/4 for close_packed_x)
+    quarter = ic.lattice == "close_packed_x" and ic.ndim > 1
+    near_gap = (0.25 if quarter else 0.5) * (ic.spacing_left[0] + ic.spacing_right[0])
     floor = min(nnL, nnR, near_gap)
     if ic.lattice == "cubic" or ic.ndim == 1:
         assert floor == min(nnL, nnR)
@@ -137,12 +159,20 @@ def test_tiling_no_overlaps_or_gaps(ic):
 
 
 def test_interface_planes(ic):
-    """The last left plane is s_L/2 before the interface, the first right plane s_R/2 after."""
+    """The last left plane is s_L/2 before the interface, the first right plane s_R/2
+    after (s/4 for close_packed_x, whose projected x-planes are s/2 apart)."""
     isL, isR = side_masks(ic)
     xi = ic.x_interface
-    assert ic.x[isL, 0].max() == pytest.approx(xi - ic.spacing_left[0] / 2, abs=1e-12)
-    assert ic.x[isR, 0].min() == pytest.approx(xi + ic.spacing_right[0] / 2, abs=1e-12)
+    f = 0.25 if ic.lattice == "close_packed_x" and ic.ndim > 1 else 0.5
+    assert ic.x[isL, 0].max() == pytest.approx(xi - f * ic.spacing_left[0], abs=1e-12)
+    assert ic.x[isR, 0].min() == pytest.approx(xi + f * ic.spacing_right[0], abs=1e-12)
     assert np.all(ic.x >= np.array(ic.box.lo)) and np.all(ic.x < np.array(ic.box.hi))
+    if f == 0.25:  # the projected x-planes of each block are half a cell apart
+        for side, s in ((isL, ic.spacing_left[0]), (isR, ic.spacing_right[0])):
+            planes = np.unique(np.round(ic.x[side, 0], 10))
+            gaps = np.diff(planes)
+            step = 1.0 if ic.row_step == 2 and side is (isR if ic.right.rho <= ic.left.rho else isL) else 0.5
+            np.testing.assert_allclose(gaps, step * s, rtol=0, atol=1e-9)
 
 
 def test_fields(ic):
@@ -187,7 +217,7 @@ def test_review_brio_wu_3d_counts(nx, layers):
     Reduced: nx=80 with 2 layers -> 80x2x2 | 40x1x1 in [x_min, x_max]."""
     p = PRESETS["brio-wu"]
     left, right, gamma = p.left, p.right, p.gamma
-    ic = shock_tube(left, right, gamma, ndim=3, nx=nx, transverse_layers=layers)
+    ic = shock_tube(left, right, gamma, ndim=3, nx=nx, transverse_layers=layers, lattice="cubic")
     x = ic.x[:, 0]
     inL = (x >= ic.x_min) & (x < ic.x_interface)
     inR = (x >= ic.x_interface) & (x < ic.x_max)
@@ -203,7 +233,7 @@ def test_review_brio_wu_3d_counts(nx, layers):
 
 
 def test_review_brio_wu_3d_full_size_counts():
-    ic = preset_shock_tube("brio-wu", ndim=3, nx=800, transverse_layers=20)
+    ic = preset_shock_tube("brio-wu", ndim=3, nx=800, transverse_layers=20, lattice="cubic")
     x = ic.x[:, 0]
     assert ((x >= -0.5) & (x < 0.0)).sum() == 800 * 20 * 20
     assert ((x >= 0.0) & (x < 0.5)).sum() == 400 * 10 * 10
@@ -211,13 +241,20 @@ def test_review_brio_wu_3d_full_size_counts():
 
 
 def test_default_transverse_layers():
-    ic = preset_shock_tube("brio-wu", ndim=3, nx=16)
+    ic = preset_shock_tube("brio-wu", ndim=3, nx=16, lattice="cubic")
     assert ic.cells_left[1:] == (12, 12) and ic.cells_right[1:] == (6, 6)  # 6 layers of the right lattice
-    ic2 = preset_shock_tube("sod", ndim=2, nx=16)
+    ic2 = preset_shock_tube("sod", ndim=2, nx=16, lattice="cubic")
     assert ic2.cells_right[1] == 6 and ic2.cells_left[1] == 17  # 6 * sqrt(8) = 16.97
     # denser right state: the left (coarser) lattice gets >= 6 layers
-    ic3 = shock_tube(PrimitiveState(0.125, 0.1), PrimitiveState(1.0, 1.0), 1.4, ndim=3, nx=16)
+    ic3 = shock_tube(PrimitiveState(0.125, 0.1), PrimitiveState(1.0, 1.0), 1.4, ndim=3, nx=16, lattice="cubic")
     assert ic3.cells_left[1:] == (6, 6) and ic3.cells_right[1:] == (12, 12)
+    # close_packed_x, 3D: 6 right rows along y (5.2 a_R), 8 layers along z (6 would span
+    # 4.9 a_R < 5 a_R); 2D: 20 | 10 rows, W = 17.3 a_L >= 5 hfact sqrt(m / rho_R) = 15.8 a_L
+    ic4 = preset_shock_tube("sod", ndim=3, nx=16)
+    assert ic4.cells_left[1:] == (12, 16) and ic4.cells_right[1:] == (6, 8) and ic4.row_step == 0
+    ic5 = preset_shock_tube("sod", ndim=2, nx=16)
+    assert ic5.cells_left[1] == 20 and ic5.cells_right[1] == 10 and ic5.row_step == 2
+    np.testing.assert_allclose(ic5.spacing_right, [4 * ic5.spacing_left[0], 2 * ic5.spacing_left[1]], rtol=1e-14)
 
 
 def test_close_packed_3d_even_rows():
@@ -229,15 +266,45 @@ def test_close_packed_3d_even_rows():
     np.testing.assert_allclose(ic.spacing_left[1:], [a, SQ3_2 * a], rtol=1e-14)
 
 
+@pytest.mark.parametrize("lattice", ["close_packed", "close_packed_x"])
 @pytest.mark.parametrize("ndim", [2, 3])
-def test_close_packed_equal_density_is_one_perfect_lattice(ndim):
+def test_close_packed_equal_density_is_one_perfect_lattice(ndim, lattice):
     st = PrimitiveState(1.0, 1.0)
-    ic = shock_tube(st, PrimitiveState(1.0, 0.5), 1.4, ndim=ndim, nx=8, lattice="close_packed")
+    ic = shock_tube(st, PrimitiveState(1.0, 0.5), 1.4, ndim=ndim, nx=8, lattice=lattice)
     coord = 6 if ndim == 2 else 12
-    a = ic.spacing_left[0] / (SQ3_2 if ndim == 2 else SQ2_3)
+    a = ic.spacing_left[0] / (1.0 if lattice == "close_packed_x" else SQ3_2 if ndim == 2 else SQ2_3)
     d = periodic_nn(ic, k=coord + 1)
     np.testing.assert_allclose(d[:, :coord], a, rtol=1e-10)  # interface and seam included
     assert d[:, coord].min() > 1.3 * a
+
+
+def _mirror_mismatch(ic, y0):
+    """Largest distance from a particle reflected about the line y = y0 to the nearest
+    particle (0 when the tube is mirror symmetric about that line)."""
+    lo = np.array(ic.box.lo)
+    L = np.array(ic.box.size)
+    y = ic.x.copy()
+    y[:, 1] = 2 * y0 - y[:, 1]
+    y = np.mod(y - lo, L)
+    d, _ = cKDTree(ic.x - lo, boxsize=L).query(np.where(y >= L, 0.0, y))
+    return d.max()
+
+
+@pytest.mark.parametrize("right", [SOD[1], PrimitiveState(0.7, 0.2), PrimitiveState(0.3, 0.2), PrimitiveState(8.0, 1.0)])
+def test_close_packed_x_2d_rows_are_mirror_lines(right):
+    """2D close_packed_x: the coarser block's rows lie on the finer block's rows (every
+    row below the density ratio 1.86, else every other), so every row is a mirror
+    line of the whole tube: the SPH gradient of a uniform field has no y component on
+    any particle, and a planar tube stays planar."""
+    ic = shock_tube(PrimitiveState(1.0, 1.0), right, 1.4, ndim=2, nx=16)
+    q = max(ic.left.rho / right.rho, right.rho / ic.left.rho)
+    assert ic.row_step == (1 if q < 1.86 else 2)
+    fine = ic.rho == max(ic.left.rho, right.rho)
+    _, first = np.unique(np.round(ic.x[fine, 1], 9), return_index=True)
+    rows = ic.x[fine, 1][first]
+    # no coarse row off a fine row
+    assert np.abs(ic.x[~fine, 1][:, None] - rows[None, :]).min(axis=1).max() < 1e-12
+    assert max(_mirror_mismatch(ic, y0) for y0 in rows) < 1e-12
 
 
 def test_non_commensurate_ratio_seam():
@@ -298,6 +365,8 @@ def test_presets():
         ({"ndim": 2, "transverse_layers": 0}, "transverse_layers"),
         ({"ndim": 3, "transverse_layers": (2, 2, 2)}, "transverse_layers"),
         ({"ndim": 3, "lattice": "close_packed", "transverse_layers": 3}, "transverse_layers"),
+        ({"ndim": 3, "transverse_layers": (4, 3)}, "transverse_layers"),
+        ({"ndim": 2, "transverse_layers": 7}, "transverse_layers"),
     ],
 )
 def test_bad_input(kwargs, match):

@@ -24,40 +24,77 @@ This doubles the domain of the usual setup (e.g. Price 2012, J. Comput. Phys. 23
 
 Particles (equal masses)
 ------------------------
-* Lattice planes are parallel to the interface.  ``cubic``: planes of constant x
-  spaced ``s_x``, a square/cubic lattice in them.  ``close_packed`` (2D/3D): the
-  close-packed lattice oriented so that its rows (2D) / hexagonal layers (3D) are
-  planes of constant x: 2D rows spaced ``(sqrt(3)/2) a`` in x, sites ``a`` apart in
-  y, alternate rows shifted by ``a/2``; 3D hcp layers spaced ``sqrt(2/3) a`` in x,
-  each a hexagonal layer with rows along y (sites ``a`` apart) spaced
-  ``(sqrt(3)/2) a`` in z (even number of rows), B layers shifted by
-  ``(a/2, b/3)``.  So every particle of the plane next to an interface is exactly
-  half a plane spacing from it, for both lattices (with rows along x, as in
-  :func:`~spmhd_jax.setups.lattice.close_packed_lattice`, a plane perpendicular to
-  the rows would cut them at staggered ``a/4``, ``3a/4`` and let left and right
-  sites approach to ~0.55 ``a``).  The right block continues the left's row/layer
-  alternation (ABAB...), so for equal densities the two blocks form one perfect
-  lattice.  In 1D both lattices are the uniform line.
-* Left state: ``nx`` is the number of left-state lattice planes across
-  ``[x_min, x_interface]`` (= particles along x for cubic).  The nominal plane
-  spacing ``(x_interface - x_min) / nx`` is adjusted so that an integer number
-  ``n_xL`` of planes tiles ``[x_interface - L, x_interface)`` exactly (``n_xL = 2 nx``
-  for a centred interface; the spacing is adjusted, never the box).  The left
-  lattice is undistorted: its nearest-neighbour distance is ``a_L = s_Lx / f`` with
-  ``f = 1`` (cubic), ``sqrt(3)/2`` (2D close-packed), ``sqrt(2/3)`` (3D hcp).
+* ``lattice`` (in 1D every lattice is the uniform line):
+
+  - ``close_packed_x`` (default): the close-packed lattice with its rows along x, as
+    :func:`~spmhd_jax.setups.lattice.close_packed_lattice` builds it: sites ``a``
+    apart along each row, rows ``b = (sqrt(3)/2) a`` apart in y, alternate rows
+    shifted ``a/2`` along x; in 3D hcp layers ``c = sqrt(2/3) a`` apart in z, the B
+    layers shifted by ``(a/2, b/3)``.  The sites of a row sit at
+    ``lo + (i + 1/4)a`` or ``lo + (i + 3/4)a`` from their block's end, so the
+    projected x-planes are ``a/2`` apart and the last left plane is ``a_L/4`` before
+    ``x_interface``, the first right plane ``a_R/4`` after it.  Why: the particles of
+    a planar tube keep their x-planes, and a rarefaction stretches them along x only.
+    Sod's star state (2.35x stretched) has cubic planes 1.36 h apart at
+    ``hfact = 1.2`` (M4): a kernel reaches one plane either side, and the contact
+    cannot hold pressure balance (the left star state sits at rho ~ 0.51 instead of
+    0.426); with planes ``a/2`` apart they are ~0.8 h apart.
+    3D: both blocks are hcp, each with its own ``a``.  2D: the denser (finer) block is
+    the hexagonal lattice; the other (coarser) block puts its rows on the finer
+    block's rows (:func:`_mirror_rows_2d`): on every row, alternating as the finer
+    one does, when the density ratio ``q = rho_fine / rho_coarse < sqrt(2 sqrt(3))
+    = 1.86`` (``row_step = 1``, along-row spacing ``q a_f``); else on every other row
+    (the even ones), all in one x-phase (``row_step = 2``, a rectangular block of
+    ``(q/2) a_f x sqrt(3) a_f``).  Then every row is a mirror line of the whole
+    tube, so a uniform stress gives no transverse force on any particle: the tube
+    stays planar to round-off, and a strong field along the normal (whose isotropic
+    magnetic pressure B^2/2 is not removed by the tensile correction) cannot push
+    particles across the rows.  This is exact only for ``row_step`` 1 or 2 (the
+    reflections about two neighbouring rows give a translation by two rows, which a
+    coarser row set must share), so the coarser block is anisotropic by a factor
+    ``q`` (``row_step = 1``) or ``max(q, 2 sqrt(3)) / min(q, 2 sqrt(3))``
+    (``row_step = 2``; 2.3 for Sod's 8).  The hcp lattice has no mirror plane
+    across its rows, so 3D tubes carry a small transverse noise near the interface.
+  - ``cubic``: planes of constant x spaced ``s_x``, a square/cubic lattice in them.
+  - ``close_packed`` (2D/3D): the close-packed lattice oriented so that its rows
+    (2D) / hexagonal layers (3D) are planes of constant x: 2D rows spaced
+    ``(sqrt(3)/2) a`` in x, sites ``a`` apart in y, alternate rows shifted by
+    ``a/2``; 3D hcp layers spaced ``sqrt(2/3) a`` in x, each a hexagonal layer with
+    rows along y (sites ``a`` apart) spaced ``(sqrt(3)/2) a`` in z (even number of
+    rows), B layers shifted by ``(a/2, b/3)``.  The right block continues the
+    left's row/layer alternation (ABAB...), so for equal densities the two blocks
+    form one perfect lattice (as they do for ``close_packed_x``).
+
+  For ``cubic`` and ``close_packed`` every particle of the plane next to an
+  interface is exactly half a plane spacing from it.
+* Left state: ``nx`` is the number of left-state cells along x across
+  ``[x_min, x_interface]``: sites per row for ``close_packed_x`` (whose projected
+  x-planes are twice as many), planes for ``cubic`` and ``close_packed``.  The
+  nominal x cell spacing ``(x_interface - x_min) / nx`` is adjusted so that an
+  integer number ``n_xL`` of cells tiles ``[x_interface - L, x_interface)`` exactly
+  (``n_xL = 2 nx`` for a centred interface; the spacing is adjusted, never the box).
+  The left lattice is undistorted (or, for a 2D ``close_packed_x`` tube whose left
+  state is the less dense, the coarser block above): its nearest-neighbour distance
+  is ``a_L = s_Lx / f`` with ``f = 1`` (cubic, close_packed_x), ``sqrt(3)/2`` (2D
+  close_packed), ``sqrt(2/3)`` (3D close_packed).
 * Mass per particle ``m = rho_L V_L``, ``V_L = prod_k s_Lk`` the left lattice's
   volume per particle.
 * Transverse width ``W_k = n_Lk s_Lk``: ``transverse_layers`` left-state rows along
-  each transverse axis (an int for all axes, or one per axis).  Default: 6 rows of
-  the *coarser* lattice (the right state for the usual ``rho_L > rho_R``), the
+  each transverse axis (an int for all axes, or one per axis).  2D
+  ``close_packed_x``: see :func:`_mirror_rows_2d` (default: the fewest rows with 6
+  coarser rows, an even number of finer rows and a width of at least
+  ``5 hfact (m / rho_coarse)^(1/2)``).  Otherwise the default is 6 rows of
+  the *coarser* lattice (the right state for the usual ``rho_L > rho_R``; more where
+  6 rows span fewer than 5 of its nearest-neighbour distances, :func:`_min_rows`), the
   other lattice's count rounded to fit (:func:`~spmhd_jax.setups.lattice.choose_cells`);
   if the two then disagree by more than 1% in width, the coarser count is raised
-  (up to 12) to the first one that fits within 1%, or the best fit
+  (by up to 6) to the first one that fits within 1%, or the best fit
   (:func:`_default_layers`).
   The right lattice has nominal nearest-neighbour distance
   ``a_R = a_L (rho_L/rho_R)^(1/ndim)`` (equal masses); its transverse spacings are
   adjusted to fit an integer number ``n_Rk`` of rows into ``W_k`` (even along z for
-  3D close-packed) and its x plane spacing is then set by mass equality,
+  3D close_packed, along y and z for close_packed_x) and its x spacing is then set
+  by mass equality,
   ``s_Rx = m / (rho_R prod_{k>0} s_Rk)``, so the number density on each side is
   exactly ``rho / m`` (the right lattice is slightly anisotropic when the counts do
   not fit exactly).
@@ -68,13 +105,15 @@ Particles (equal masses)
   ``seam_offset = L - n_xR s_Rx`` (``|seam_offset| < s_Rx``) sits at the far seam
   ``x_interface + L``, away from ``[x_min, x_max]``.  ``n_xR`` is the count with the
   smallest ``|seam_offset|`` that does not make the seam tighter than the main
-  interface or the finer plane spacing.  Example (the review's 3D Brio-Wu,
+  interface or the finer nearest-neighbour distance.  Example (the review's 3D Brio-Wu,
   §3.2.1): ``nx = 800``, ``transverse_layers = 20``, density ratio 8, cubic: 800 x
   20 x 20 left and 400 x 10 x 10 right particles in ``[x_min, x_max]``,
   ``seam_offset = 0``.
-* At the main interface the lattices meet plane-centred: the last left plane is
-  ``s_Lx/2`` before ``x_interface``, the first right plane ``s_Rx/2`` after it.  There
-  is no smoothing of the initial discontinuity (as in the review).
+* At the main interface the blocks meet with their outermost x-planes a quarter
+  (close_packed_x) or half (cubic, close_packed) of their x spacing from it: the
+  last left plane ``s_Lx/4`` or ``s_Lx/2`` before ``x_interface``, the first right
+  plane ``s_Rx/4`` or ``s_Rx/2`` after it.  There is no smoothing of the initial
+  discontinuity (as in the review).
 
 Per-particle fields: ``v`` and ``B`` (3 components always, units with ``mu0 = 1``,
 magnetic pressure ``B^2/2``, as in the reference README); specific internal energy
@@ -473,8 +512,10 @@ class ShockTubeIC:
     x (N, ndim), v (N, 3), B (N, 3), m (N,) equal masses, u (N,) specific internal
     energy, h (N,) smoothing lengths; ``box`` periodic on all axes; left particles
     first (``n_left`` of them), then right.  Extra bookkeeping: the lattice kind, the
-    realised cell spacings and counts of each lattice, and ``seam_offset`` (see
-    module docstring; 0 when the right lattice tiles its half exactly).
+    realised cell spacings and counts of each lattice, ``seam_offset`` (see
+    module docstring; 0 when the right lattice tiles its half exactly) and
+    ``row_step`` (2D close_packed_x: the coarser block's rows lie on every
+    ``row_step``-th row of the finer block; 0 for the other lattices and in 1D/3D).
     """
 
     x: np.ndarray
@@ -589,19 +630,21 @@ def shock_tube(
         Adiabatic index (``u = P / ((gamma-1) rho)``).
     ndim : 1, 2 or 3
     nx : int >= 4
-        Number of left-state lattice planes (particles along x for cubic) across
-        ``[x_min, x_interface]``; the plane spacing is adjusted slightly when
-        ``(x_max - x_min) nx / (x_interface - x_min)`` is not an integer.
+        Number of left-state cells along x across ``[x_min, x_interface]`` (sites per
+        row for close_packed_x, planes for cubic and close_packed); the spacing is
+        adjusted slightly when ``(x_max - x_min) nx / (x_interface - x_min)`` is not
+        an integer.
     x_min, x_max : float
         Region of interest; the box along x is ``[x_interface - L, x_interface + L)``.
     x_interface : float in (x_min, x_max)
-    lattice : 'cubic' or 'close_packed' (in 1D both are the uniform line)
+    lattice : 'close_packed_x' (default), 'cubic' or 'close_packed' (module
+        docstring; in 1D all are the uniform line)
     hfact : float > 0
         ``h = hfact (m/rho)^(1/ndim)``.
     transverse_layers : int or (ndim-1) ints, optional
         Transverse box width in left-state lattice rows per transverse axis (even
-        along z for 3D close_packed).  Default: 6 rows of the coarser lattice (see module
-        docstring).
+        along z for 3D close_packed, along y and z for 3D close_packed_x; 2D
+        close_packed_x: even for the finer block).  Default: see the module docstring.
     boundary : 'periodic' or 'fixed'
         'periodic': the double tube of the module docstring.  'fixed': the left state
         fills ``[x_min - reservoir[0], x_interface)`` and the right state
