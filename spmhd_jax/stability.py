@@ -34,10 +34,13 @@ outcomes that must hold (the quick cases in the default test run, the rest behin
     §4.2; with β̂ = 1 it leaves a background pressure B_x²/2 whose SPH error at the
     density jumps ruins the tube).  ``strong_field_shock_nocorr`` is the β = 1e-4 tube
     without the correction (the particles pair up and h outgrows the list: the run must
-    stop loudly).  ``strong_field_shock_2d`` is the β = 1e-2 tube in 2D, a documented
-    limitation: where the two lattices meet their transverse rows do not match, the
-    transverse stress (P + B_x²/2 with β̂ = ½) then gives y-forces 150× the hydrodynamic
-    ones at t = 0 and the flow is destroyed.  Figures: the smallest nearest-neighbour
+    stop loudly).  ``strong_field_shock_2d`` is the β = 1e-2 tube in 2D: the
+    transverse stress P + B_x²/2 (β̂ = ½ removes only the tension along the field)
+    gives no y-force only where every row of the lattice is a mirror line of the whole
+    tube, as on the default ``close_packed_x`` tube lattice (its less dense block on
+    the rows of the denser one); on lattices whose rows do not match across the
+    interface the y-forces at t = 0 are many times the hydrodynamic ones and the flow
+    is destroyed.  Figures: the smallest nearest-neighbour
     distance in units of the local spacing (m/ρ)^(1/ndim) (clumping: < ½), the density
     L1 error against the exact Sod solution (the artificial viscosity's signal speed is
     the fast speed, so it grows as β falls), max |v_x| over Sod's 0.93, max |B_x/B0 - 1|,

@@ -22,8 +22,8 @@ TOLERANCE = {200: dict(rho=1.6e-2, vx=2.8e-2, vy=4.2e-2, By=2.9e-2),
              400: dict(rho=1.0e-2, vx=1.7e-2, vy=2.8e-2, By=1.85e-2)}
 
 
-def _run(nx, ndim=1):
-    scene = setups.make_scene("shocktube", preset="brio-wu", ndim=ndim, nx=nx)
+def _run(nx, ndim=1, **kw):
+    scene = setups.make_scene("shocktube", preset="brio-wu", ndim=ndim, nx=nx, **kw)
     result = driver.run(scene, 0.1, chunk_steps=400)
     return particle_fields(result)
 
@@ -80,7 +80,7 @@ def test_brio_wu_3d():
     """3D cubic lattices (the review's geometry at reduced size: nx = 50 gives
     100×12×12 | 50×6×6 particles).  Measured: L1 rho 1.8e-2, vx 2.8e-2, vy 5.5e-2,
     By 3.5e-2; max |B_x - 0.75| = 3.1e-3, max |B_z| = 1.3e-2."""
-    f = _run(50, ndim=3)
+    f = _run(50, ndim=3, lattice="cubic")
     errs = _l1(f)
     assert errs["rho"] < 2.5e-2 and errs["By"] < 5e-2, errs
     assert np.max(np.abs(f["Bx"] - 0.75)) < 1e-2 and np.max(np.abs(f["Bz"])) < 3e-2

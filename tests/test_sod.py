@@ -44,36 +44,44 @@ def test_sod_1d_plateaus_and_shock_position():
     assert abs(x_shock - 0.3504) < 0.005, x_shock
 
 
+def _star(result):
+    """Mean ρ over the middle half of the exact left star plateau at t = 0.2
+    (rarefaction tail -0.014, contact 0.186), and the mean pressure just left and right
+    of the contact (0.14-0.17 | 0.21-0.30; exact 0.3031 on both)."""
+    x = np.asarray(result.state.x[:, 0])
+    rho = np.asarray(result.fluid.rho)
+    P = 0.4 * rho * np.asarray(result.state.u)
+    return (float(np.mean(rho[(x > 0.04) & (x < 0.14)])), float(np.mean(P[(x > 0.14) & (x < 0.17)])),
+            float(np.mean(P[(x > 0.21) & (x < 0.30)])))
+
+
+STAR_RHO = 0.42632
+
+
+def test_sod_3d_default_lattice_holds_the_contact():
+    """3D, M4 with Phantom's h_fact 1.2, the default close_packed_x lattice (40 x 12 x 16
+    | 20 x 6 x 8, 8,640 particles), L1(ρ) over -0.4 < x < 0.4.  Measured: L1 2.04e-2,
+    star ρ 0.4054 (-4.9 %), contact pressures 0.288 | 0.301.  A cubic lattice at the same
+    nx fails: L1 3.19e-2, star ρ 0.502, pressures 0.431 | 0.269 (its x-planes are 1.36 h
+    apart in the star state: the contact cannot hold pressure balance)."""
+    errs, result, _ = _sod_l1(ndim=3, nx=20)
+    l1 = shocktube_scene.l1_errors(result, _, window=(-0.4, 0.4))["rho"]
+    star, p_left, p_right = _star(result)
+    assert l1 < 2.4e-2, l1
+    assert abs(star / STAR_RHO - 1) < 0.07, star
+    assert abs(p_left / p_right - 1) < 0.1, (p_left, p_right)
+
+
 @pytest.mark.slow
-def test_sod_3d_thin_periodic_box_converges():
-    """3D cubic lattices in a thin box periodic on every axis, M4 with h_fact = 1.5
-    (14 | 7 transverse layers).  Measured L1(ρ) = 1.58e-2, 1.12e-2 (nx = 20, 30;
-    11,520 and 17,280 particles with 16 layers) and 7.98e-3 at nx = 50 (slow test).
-
-    With Phantom's h_fact = 1.2 for M4 the 3D tube does not converge: L1 = 2.44e-2 at
-    both nx = 50 and 100, the left star state sitting at ρ ≈ 0.51 instead of 0.426 (on
-    the right isentrope, so the contact lags).  The planar rarefaction stretches the
-    lattice 2.3× along x only, leaving h_fact 1.2 about 1.4 particle spacings per
-    kernel radius along x; 1D runs and h_fact 1.5 do not show it.
-    """
-    errs = [_sod_l1(ndim=3, nx=nx, hfact=1.5, transverse_layers=14)[0]["rho"] for nx in (20, 30)]
-    assert errs[0] < 2.0e-2 and errs[1] < 1.4e-2, errs
-    assert errs[1] < 0.8 * errs[0], errs
-
-
-@pytest.mark.slow
-def test_sod_3d_default_hfact():
-    """Phantom's default M4 h_fact = 1.2 in 3D (nx = 30, 9,720 particles): measured
-    L1(ρ) = 2.44e-2; transverse motion is lattice noise, small against the flow.
-    Slow (25 s; the default run keeps the 1D convergence test and 3D MHD conservation)."""
-    errs, result, _ = _sod_l1(ndim=3, nx=30)
-    assert errs["rho"] < 3.0e-2, errs
-    v = np.asarray(result.state.v)
-    assert np.max(np.abs(v[:, 1:])) < 2e-3 * np.max(np.abs(v[:, 0]))
-
-
-@pytest.mark.slow
-def test_sod_3d_converges_further():
-    """h_fact 1.5, nx = 50 (28,800 particles): L1(ρ) below the nx = 30 value (7.98e-3 measured)."""
-    fine = _sod_l1(ndim=3, nx=50, hfact=1.5, transverse_layers=14)[0]["rho"]
-    assert fine < 9.5e-3, fine
+def test_sod_3d_converges_like_phantom():
+    """nx = 50, 100 (21,600 and 43,200 particles; 2 and 6 min on 2 cores).  Measured
+    L1(ρ) over -0.4 < x < 0.4: 1.10e-2, 7.65e-3 (Phantom with its own lattice: 1.14e-2,
+    7.5e-3); star ρ 0.4218 (-1.05 %), 0.4257 (-0.14 %) (Phantom 0.4225, 0.4245)."""
+    rows = []
+    for nx in (50, 100):
+        _, result, scene = _sod_l1(ndim=3, nx=nx)
+        rows.append((shocktube_scene.l1_errors(result, scene, window=(-0.4, 0.4))["rho"], _star(result)[0]))
+    (l1_50, star_50), (l1_100, star_100) = rows
+    assert l1_50 < 1.2 * 1.14e-2 and l1_100 < 1.2 * 7.5e-3, rows
+    assert l1_100 < 0.8 * l1_50, rows
+    assert abs(star_50 / STAR_RHO - 1) < 0.015 and abs(star_100 / STAR_RHO - 1) < 0.01, rows

@@ -154,3 +154,30 @@ def test_ohmic_diffusion_up_to_a_thousand_times_the_courant_limit(dtype):
     sts = stability.ohmic_diffusion(1000.0, dtype, sts_substeps=40)
     assert sts["completed"] and sts["steps"] < 100, sts
     assert sts["decay_error"] < 1e-2 and sts["energy_change"] < 1e-5, sts
+
+
+def test_strong_field_2d_tube_has_no_transverse_force():
+    """2D, β = 1e-2 along the normal, the default lattice: every row is a mirror line of
+    the tube, so the magnetic pressure B_x²/2 = 100 P_L (which the Børve correction does not
+    remove across the field) gives no y-force at t = 0 (on lattices whose rows do not
+    match it gave y-accelerations 3-30× the largest x one)."""
+    import numpy as np
+
+    from spmhd_jax import integrate, setups
+
+    B0 = np.sqrt(2.0 / 1e-2)
+    scene = setups.make_scene("shocktube", preset="sod", ndim=2, nx=32, transverse_layers=20,
+                              **{f"{side}.Bx": B0 for side in ("left", "right")})
+    rates = integrate.prepare(scene).rates
+    a = np.asarray(rates.dvdt)
+    assert np.max(np.abs(a[:, 1])) < 1e-9 * np.max(np.abs(a[:, 0])), np.max(np.abs(a[:, 1]))
+
+
+@pytest.mark.slow
+def test_strong_field_2d_tube_keeps_the_1d_accuracy():
+    """β = 1e-2 along the normal at nx = 32 (30 s): measured ρ L1 1.89e-2 in 2D (1,440
+    particles) against 2.22e-2 in 1D; B_x stays uniform to 2e-6."""
+    two = stability.strong_field_shock(1e-2, nx=32, ndim=2)
+    one = stability.strong_field_shock(1e-2, nx=32)
+    _check_strong_field(two)
+    assert two["rho_l1_exact"] < 2.0 * one["rho_l1_exact"], (two, one)
