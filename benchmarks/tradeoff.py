@@ -8,8 +8,9 @@ project defaults):
 - ``brio-wu``: the Brio & Wu shock tube (γ = 5/3) to t = 0.1 against the grid-code
   reference shipped in ``spmhd_jax/data/brio_wu_gamma53_t0.1.npz``; the error is the mean of
   the L1 errors of ρ, v_x, v_y and B_y over -0.4 < x < 0.4 (the reference README's
-  norm), ``nx`` the number of particles across the left state (2D: 24 transverse
-  layers, so that every kernel's support fits in the periodic width).
+  norm), ``nx`` the number of particles across the left state (2D: cubic lattices with
+  24 transverse layers, so that every kernel's support fits in the periodic width; the
+  recorded results were measured so).
 - ``alfven``: the travelling circularly polarised Alfvén wave (Tóth 2000) to t = 1
   against its exact solution (``setups.alfven_wave.l1_error``), ``nx`` particles per
   wavelength (2D: the wave inclined at atan 2 to the x axis).
@@ -48,8 +49,8 @@ def _scene(problem: str, kernel: str, nx: int, dtype: str, ndim: int):
     from spmhd_jax import setups
 
     if problem == "brio-wu":
-        # 24 transverse layers in 2D: wide enough for the M6 and Wendland C4 supports
-        extra = dict(transverse_layers=24) if ndim == 2 else {}
+        # cubic, 24 transverse layers in 2D: wide enough for the M6 and Wendland C4 supports
+        extra = dict(transverse_layers=24, lattice="cubic") if ndim == 2 else {}
         scene = setups.make_scene("shocktube", preset="brio-wu", ndim=ndim, nx=nx, kernel=kernel, **extra)
     else:
         scene = setups.make_scene("alfven-wave", ndim=ndim, nx=nx, kernel=kernel)
