@@ -46,12 +46,12 @@ def test_sod_1d_plateaus_and_shock_position():
 
 def _star(result):
     """Mean ρ over the middle half of the exact left star plateau at t = 0.2
-    (rarefaction tail -0.014, contact 0.186), and the mean pressure just left and right
-    of the contact (0.14-0.17 | 0.21-0.30; exact 0.3031 on both)."""
+    (rarefaction tail -0.014, contact 0.186), and the mean pressure left and right of
+    the contact (0.10-0.17 | 0.21-0.30; exact 0.3031 on both)."""
     x = np.asarray(result.state.x[:, 0])
     rho = np.asarray(result.fluid.rho)
     P = 0.4 * rho * np.asarray(result.state.u)
-    return (float(np.mean(rho[(x > 0.04) & (x < 0.14)])), float(np.mean(P[(x > 0.14) & (x < 0.17)])),
+    return (float(np.mean(rho[(x > 0.04) & (x < 0.14)])), float(np.mean(P[(x > 0.10) & (x < 0.17)])),
             float(np.mean(P[(x > 0.21) & (x < 0.30)])))
 
 
@@ -59,17 +59,19 @@ STAR_RHO = 0.42632
 
 
 def test_sod_3d_default_lattice_holds_the_contact():
-    """3D, M4 with Phantom's h_fact 1.2, the default close_packed_x lattice (40 x 12 x 16
-    | 20 x 6 x 8, 8,640 particles), L1(ρ) over -0.4 < x < 0.4.  Measured: L1 2.04e-2,
-    star ρ 0.4054 (-4.9 %), contact pressures 0.288 | 0.301.  A cubic lattice at the same
-    nx fails: L1 3.19e-2, star ρ 0.502, pressures 0.431 | 0.269 (its x-planes are 1.36 h
-    apart in the star state: the contact cannot hold pressure balance)."""
-    errs, result, _ = _sod_l1(ndim=3, nx=20)
-    l1 = shocktube_scene.l1_errors(result, _, window=(-0.4, 0.4))["rho"]
+    """3D, M4 with Phantom's h_fact 1.2, the default close_packed_x lattice at CI size
+    (nx = 12: 24 x 12 x 16 | 12 x 6 x 8, 5,184 particles).  Measured: contact pressures
+    0.290 | 0.288, star ρ 0.395 (-7 %, smeared at this resolution), L1(ρ) over
+    -0.4 < x < 0.4 2.86e-2.  A cubic lattice fails: pressures 0.413 | 0.265, star ρ
+    0.487 (on the right state's isentrope), L1 3.30e-2 (its x-planes are 1.36 h apart
+    in the star state, so the contact cannot hold pressure balance).  The resolved
+    figures are the slow test's."""
+    _, result, scene = _sod_l1(ndim=3, nx=12)
+    l1 = shocktube_scene.l1_errors(result, scene, window=(-0.4, 0.4))["rho"]
     star, p_left, p_right = _star(result)
-    assert l1 < 2.4e-2, l1
-    assert abs(star / STAR_RHO - 1) < 0.07, star
     assert abs(p_left / p_right - 1) < 0.1, (p_left, p_right)
+    assert 0.9 * STAR_RHO < star < 1.03 * STAR_RHO, star
+    assert l1 < 3.1e-2, l1
 
 
 @pytest.mark.slow
