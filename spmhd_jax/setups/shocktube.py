@@ -24,40 +24,77 @@ This doubles the domain of the usual setup (e.g. Price 2012, J. Comput. Phys. 23
 
 Particles (equal masses)
 ------------------------
-* Lattice planes are parallel to the interface.  ``cubic``: planes of constant x
-  spaced ``s_x``, a square/cubic lattice in them.  ``close_packed`` (2D/3D): the
-  close-packed lattice oriented so that its rows (2D) / hexagonal layers (3D) are
-  planes of constant x: 2D rows spaced ``(sqrt(3)/2) a`` in x, sites ``a`` apart in
-  y, alternate rows shifted by ``a/2``; 3D hcp layers spaced ``sqrt(2/3) a`` in x,
-  each a hexagonal layer with rows along y (sites ``a`` apart) spaced
-  ``(sqrt(3)/2) a`` in z (even number of rows), B layers shifted by
-  ``(a/2, b/3)``.  So every particle of the plane next to an interface is exactly
-  half a plane spacing from it, for both lattices (with rows along x, as in
-  :func:`~spmhd_jax.setups.lattice.close_packed_lattice`, a plane perpendicular to
-  the rows would cut them at staggered ``a/4``, ``3a/4`` and let left and right
-  sites approach to ~0.55 ``a``).  The right block continues the left's row/layer
-  alternation (ABAB...), so for equal densities the two blocks form one perfect
-  lattice.  In 1D both lattices are the uniform line.
-* Left state: ``nx`` is the number of left-state lattice planes across
-  ``[x_min, x_interface]`` (= particles along x for cubic).  The nominal plane
-  spacing ``(x_interface - x_min) / nx`` is adjusted so that an integer number
-  ``n_xL`` of planes tiles ``[x_interface - L, x_interface)`` exactly (``n_xL = 2 nx``
-  for a centred interface; the spacing is adjusted, never the box).  The left
-  lattice is undistorted: its nearest-neighbour distance is ``a_L = s_Lx / f`` with
-  ``f = 1`` (cubic), ``sqrt(3)/2`` (2D close-packed), ``sqrt(2/3)`` (3D hcp).
+* ``lattice`` (in 1D every lattice is the uniform line):
+
+  - ``close_packed_x`` (default): the close-packed lattice with its rows along x, as
+    :func:`~spmhd_jax.setups.lattice.close_packed_lattice` builds it: sites ``a``
+    apart along each row, rows ``b = (sqrt(3)/2) a`` apart in y, alternate rows
+    shifted ``a/2`` along x; in 3D hcp layers ``c = sqrt(2/3) a`` apart in z, the B
+    layers shifted by ``(a/2, b/3)``.  The sites of a row sit at
+    ``lo + (i + 1/4)a`` or ``lo + (i + 3/4)a`` from their block's end, so the
+    projected x-planes are ``a/2`` apart and the last left plane is ``a_L/4`` before
+    ``x_interface``, the first right plane ``a_R/4`` after it.  Why: the particles of
+    a planar tube keep their x-planes, and a rarefaction stretches them along x only.
+    Sod's star state (2.35x stretched) has cubic planes 1.36 h apart at
+    ``hfact = 1.2`` (M4): a kernel reaches one plane either side, and the contact
+    cannot hold pressure balance (the left star state sits at rho ~ 0.51 instead of
+    0.426); with planes ``a/2`` apart they are ~0.8 h apart.
+    3D: both blocks are hcp, each with its own ``a``.  2D: the denser (finer) block is
+    the hexagonal lattice; the other (coarser) block puts its rows on the finer
+    block's rows (:func:`_mirror_rows_2d`): on every row, alternating as the finer
+    one does, when the density ratio ``q = rho_fine / rho_coarse < sqrt(2 sqrt(3))
+    = 1.86`` (``row_step = 1``, along-row spacing ``q a_f``); else on every other row
+    (the even ones), all in one x-phase (``row_step = 2``, a rectangular block of
+    ``(q/2) a_f x sqrt(3) a_f``).  Then every row is a mirror line of the whole
+    tube, so a uniform stress gives no transverse force on any particle: the tube
+    stays planar to round-off, and a strong field along the normal (whose isotropic
+    magnetic pressure B^2/2 is not removed by the tensile correction) cannot push
+    particles across the rows.  This is exact only for ``row_step`` 1 or 2 (the
+    reflections about two neighbouring rows give a translation by two rows, which a
+    coarser row set must share), so the coarser block is anisotropic by a factor
+    ``q`` (``row_step = 1``) or ``max(q, 2 sqrt(3)) / min(q, 2 sqrt(3))``
+    (``row_step = 2``; 2.3 for Sod's 8).  The hcp lattice has no mirror plane
+    across its rows, so 3D tubes carry a small transverse noise near the interface.
+  - ``cubic``: planes of constant x spaced ``s_x``, a square/cubic lattice in them.
+  - ``close_packed`` (2D/3D): the close-packed lattice oriented so that its rows
+    (2D) / hexagonal layers (3D) are planes of constant x: 2D rows spaced
+    ``(sqrt(3)/2) a`` in x, sites ``a`` apart in y, alternate rows shifted by
+    ``a/2``; 3D hcp layers spaced ``sqrt(2/3) a`` in x, each a hexagonal layer with
+    rows along y (sites ``a`` apart) spaced ``(sqrt(3)/2) a`` in z (even number of
+    rows), B layers shifted by ``(a/2, b/3)``.  The right block continues the
+    left's row/layer alternation (ABAB...), so for equal densities the two blocks
+    form one perfect lattice (as they do for ``close_packed_x``).
+
+  For ``cubic`` and ``close_packed`` every particle of the plane next to an
+  interface is exactly half a plane spacing from it.
+* Left state: ``nx`` is the number of left-state cells along x across
+  ``[x_min, x_interface]``: sites per row for ``close_packed_x`` (whose projected
+  x-planes are twice as many), planes for ``cubic`` and ``close_packed``.  The
+  nominal x cell spacing ``(x_interface - x_min) / nx`` is adjusted so that an
+  integer number ``n_xL`` of cells tiles ``[x_interface - L, x_interface)`` exactly
+  (``n_xL = 2 nx`` for a centred interface; the spacing is adjusted, never the box).
+  The left lattice is undistorted (or, for a 2D ``close_packed_x`` tube whose left
+  state is the less dense, the coarser block above): its nearest-neighbour distance
+  is ``a_L = s_Lx / f`` with ``f = 1`` (cubic, close_packed_x), ``sqrt(3)/2`` (2D
+  close_packed), ``sqrt(2/3)`` (3D close_packed).
 * Mass per particle ``m = rho_L V_L``, ``V_L = prod_k s_Lk`` the left lattice's
   volume per particle.
 * Transverse width ``W_k = n_Lk s_Lk``: ``transverse_layers`` left-state rows along
-  each transverse axis (an int for all axes, or one per axis).  Default: 6 rows of
-  the *coarser* lattice (the right state for the usual ``rho_L > rho_R``), the
+  each transverse axis (an int for all axes, or one per axis).  2D
+  ``close_packed_x``: see :func:`_mirror_rows_2d` (default: the fewest rows with 6
+  coarser rows, an even number of finer rows and a width of at least
+  ``5 hfact (m / rho_coarse)^(1/2)``).  Otherwise the default is 6 rows of
+  the *coarser* lattice (the right state for the usual ``rho_L > rho_R``; more where
+  6 rows span fewer than 5 of its nearest-neighbour distances, :func:`_min_rows`), the
   other lattice's count rounded to fit (:func:`~spmhd_jax.setups.lattice.choose_cells`);
   if the two then disagree by more than 1% in width, the coarser count is raised
-  (up to 12) to the first one that fits within 1%, or the best fit
+  (by up to 6) to the first one that fits within 1%, or the best fit
   (:func:`_default_layers`).
   The right lattice has nominal nearest-neighbour distance
   ``a_R = a_L (rho_L/rho_R)^(1/ndim)`` (equal masses); its transverse spacings are
   adjusted to fit an integer number ``n_Rk`` of rows into ``W_k`` (even along z for
-  3D close-packed) and its x plane spacing is then set by mass equality,
+  3D close_packed, along y and z for close_packed_x) and its x spacing is then set
+  by mass equality,
   ``s_Rx = m / (rho_R prod_{k>0} s_Rk)``, so the number density on each side is
   exactly ``rho / m`` (the right lattice is slightly anisotropic when the counts do
   not fit exactly).
@@ -68,13 +105,15 @@ Particles (equal masses)
   ``seam_offset = L - n_xR s_Rx`` (``|seam_offset| < s_Rx``) sits at the far seam
   ``x_interface + L``, away from ``[x_min, x_max]``.  ``n_xR`` is the count with the
   smallest ``|seam_offset|`` that does not make the seam tighter than the main
-  interface or the finer plane spacing.  Example (the review's 3D Brio-Wu,
+  interface or the finer nearest-neighbour distance.  Example (the review's 3D Brio-Wu,
   §3.2.1): ``nx = 800``, ``transverse_layers = 20``, density ratio 8, cubic: 800 x
   20 x 20 left and 400 x 10 x 10 right particles in ``[x_min, x_max]``,
   ``seam_offset = 0``.
-* At the main interface the lattices meet plane-centred: the last left plane is
-  ``s_Lx/2`` before ``x_interface``, the first right plane ``s_Rx/2`` after it.  There
-  is no smoothing of the initial discontinuity (as in the review).
+* At the main interface the blocks meet with their outermost x-planes a quarter
+  (close_packed_x) or half (cubic, close_packed) of their x spacing from it: the
+  last left plane ``s_Lx/4`` or ``s_Lx/2`` before ``x_interface``, the first right
+  plane ``s_Rx/4`` or ``s_Rx/2`` after it.  There is no smoothing of the initial
+  discontinuity (as in the review).
 
 Per-particle fields: ``v`` and ``B`` (3 components always, units with ``mu0 = 1``,
 magnetic pressure ``B^2/2``, as in the reference README); specific internal energy
@@ -90,9 +129,10 @@ import numpy as np
 
 from spmhd_jax.box import Box
 from spmhd_jax.riemann import wave_pattern
-from spmhd_jax.setups.lattice import KINDS, choose_cells, lattice_points
+from spmhd_jax.setups.lattice import choose_cells, lattice_points
 
 __all__ = [
+    "LATTICES",
     "PrimitiveState",
     "SOD",
     "BRIO_WU",
@@ -110,36 +150,44 @@ __all__ = [
 _SQRT3_2 = np.sqrt(3.0) / 2.0
 _SQRT2_3 = np.sqrt(2.0 / 3.0)
 
+#: Tube lattices, the default first: ``close_packed_x`` (rows along x), ``cubic``,
+#: ``close_packed`` (rows/layers parallel to the interface).
+LATTICES = ("close_packed_x", "cubic", "close_packed")
+
 
 def _frame(lattice: str, ndim: int):
-    """Shock-tube lattice frame: close-packed planes are parallel to the interface.
+    """Shock-tube lattice frame.
 
-    Returns ``(f_x, f_t, even_t)``: plane spacing along x in units of the
-    nearest-neighbour distance ``a``, transverse spacings in units of ``a`` and
+    Returns ``(f_x, f_t, even_t)``: the x cell spacing in units of the
+    nearest-neighbour distance ``a``, the transverse spacings in units of ``a`` and
     whether each transverse count must be even.  cubic: ``1, (1, 1)``.
-    close_packed 2D: rows of constant x spaced ``(sqrt(3)/2) a``, sites ``a`` apart in
-    y, alternate rows shifted ``a/2``.  close_packed 3D: hcp layers of constant x
-    spaced ``sqrt(2/3) a``; within a layer rows along y (sites ``a`` apart) spaced
-    ``(sqrt(3)/2) a`` in z (even number of rows).
+    close_packed_x: rows along x (sites ``a`` apart), spaced ``(sqrt(3)/2) a`` in y
+    and, in 3D, layers spaced ``sqrt(2/3) a`` in z (even counts: the row and layer
+    alternations are periodic).  close_packed 2D: rows of constant x spaced
+    ``(sqrt(3)/2) a``, sites ``a`` apart in y, alternate rows shifted ``a/2``.
+    close_packed 3D: hcp layers of constant x spaced ``sqrt(2/3) a``; within a layer
+    rows along y (sites ``a`` apart) spaced ``(sqrt(3)/2) a`` in z (even number of rows).
     """
     if lattice == "cubic" or ndim == 1:
         return 1.0, (1.0,) * (ndim - 1), (False,) * (ndim - 1)
+    if lattice == "close_packed_x":
+        return 1.0, (_SQRT3_2, _SQRT2_3)[: ndim - 1], (True,) * (ndim - 1)
     if ndim == 2:
         return _SQRT3_2, (1.0,), (False,)
     return _SQRT2_3, (1.0, _SQRT3_2), (False, True)
 
 
-def _default_layers(sL: float, sR: float, even: bool) -> int:
+def _default_layers(sL: float, sR: float, even: bool, n_min: int = 6) -> int:
     """Default number of left rows across a transverse axis.
 
-    The coarser lattice gets ``n_c`` rows, ``n_c = 6, 7, ..., 12`` (even only, when
-    ``even``), the finer one the count that fits best; the first ``n_c`` for which the
-    right lattice's transverse spacing ``W / n_R`` is within 1% of its nominal
-    ``sR`` is taken, else the best of them.  (6 rows when the counts fit exactly,
-    e.g. 12 | 6 for the 3D density ratio 8.)
+    The coarser lattice gets ``n_c`` rows, ``n_c = n_min, n_min + 1, ..., n_min + 6``
+    (even only, when ``even``), the finer one the count that fits best; the first
+    ``n_c`` for which the right lattice's transverse spacing ``W / n_R`` is within 1% of
+    its nominal ``sR`` is taken, else the best of them.  (``n_min`` rows when the
+    counts fit exactly, e.g. 12 | 6 for the 3D density ratio 8 on a cubic lattice.)
     """
     best = None
-    for n_c in range(6, 13, 2 if even else 1):
+    for n_c in range(n_min, n_min + 7, 2 if even else 1):
         if sR >= sL:
             nL = choose_cells(n_c * sR, sL, even=even)
         else:
@@ -154,6 +202,15 @@ def _default_layers(sL: float, sR: float, even: bool) -> int:
     return best[1]
 
 
+def _min_rows(f_t: float, even: bool) -> int:
+    """Fewest default rows of the coarser lattice across a transverse axis: 6, and at
+    least 5 of its nearest-neighbour distances ``a`` (rows ``f_t a`` apart), so that
+    a kernel of ``h ~ hfact (m/rho)^(1/ndim)`` fits the periodic width with room for
+    the neighbour search's skin; even when the lattice needs it."""
+    n = max(6, int(np.ceil(5.0 / f_t - 1e-12)))
+    return n + (n % 2) if even else n
+
+
 def _nn_distance(lattice: str, s) -> float:
     """Nearest-neighbour distance of a lattice with shock-tube-frame spacings ``s``
     (slightly distorted close-packed lattices included)."""
@@ -161,6 +218,13 @@ def _nn_distance(lattice: str, s) -> float:
     ndim = s.size
     if lattice == "cubic" or ndim == 1:
         return float(s.min())
+    if lattice == "close_packed_x":
+        a, b = s[0], s[1]  # along the rows (x), row spacing (y)
+        nn = min(a, np.hypot(a / 2, b))
+        if ndim == 3:  # B layers shifted (a/2, b/3), spaced c in z
+            c = s[2]
+            nn = min(nn, np.sqrt((a / 2) ** 2 + (b / 3) ** 2 + c**2), np.hypot(2 * b / 3, c))
+        return float(nn)
     if ndim == 2:  # rows of constant x spaced s[0], sites s[1] apart, alternate shift s[1]/2
         return float(min(s[1], np.hypot(s[1] / 2, s[0])))
     c, a, b = s  # x: layer spacing; y: along rows; z: row spacing
@@ -169,14 +233,91 @@ def _nn_distance(lattice: str, s) -> float:
     )
 
 
+def _interface_gap(lattice: str, sLx: float, sRx: float, ndim: int) -> float:
+    """x distance between the last left and the first right x-plane: ``(s_L + s_R)/4``
+    for close_packed_x (its projected x-planes are half a row spacing apart and the
+    outermost sit a quarter spacing from the block's ends), ``(s_L + s_R)/2`` otherwise."""
+    if lattice == "close_packed_x" and ndim > 1:
+        return 0.25 * (sLx + sRx)
+    return 0.5 * (sLx + sRx)
+
+
+#: Density ratio (finer / coarser block) below which a 2D ``close_packed_x`` tube gives
+#: the coarser block every row of the finer one, above which every other row: the two
+#: anisotropies ``q`` and ``q / (2 sqrt(3))`` (see :func:`_mirror_rows_2d`) are equal here.
+_ROW_STEP_SWITCH = float(np.sqrt(2.0 * np.sqrt(3.0)))
+
+
+def _mirror_rows_2d(left, right, a_L: float, hfact: float, n_rows):
+    """Transverse layout of a 2D ``close_packed_x`` tube (module docstring).
+
+    The denser (finer) block is the hexagonal lattice with rows along x, rows
+    ``b_f = (sqrt(3)/2) a_f`` apart; the other (coarser) block puts its rows on the
+    finer block's rows: on every row, with the same alternation, when
+    ``q = rho_fine / rho_coarse < sqrt(2 sqrt(3))``, else on every other row with one
+    x-phase (``row_step`` 1 or 2).  Its along-row spacing follows from equal masses,
+    ``a_c = q a_f / row_step``.  ``n_rows`` is the left block's row count (None: the
+    fewest with at least 6 coarse rows, an even number of fine rows and a width
+    ``W >= 5 hfact (m / rho_coarse)^(1/2)``).
+
+    Returns ``(s_L, s_R, rows_L, rows_R, row_step)`` with ``s = (a, b)``.
+    """
+    left_fine = left.rho >= right.rho
+    q = left.rho / right.rho if left_fine else right.rho / left.rho
+    step = 1 if q < _ROW_STEP_SWITCH else 2
+    # a_L is the left block's along-row spacing, fine or coarse
+    a_f = a_L if left_fine else a_L * step / q
+    a_c = a_f * q / step
+    b_f = _SQRT3_2 * a_f
+    b_c = step * b_f
+    if n_rows is None:
+        m = (left.rho if left_fine else right.rho) * a_f * b_f
+        w_min = 5.0 * hfact * np.sqrt(m / min(left.rho, right.rho))
+        n_f = max(6 * step, int(np.ceil(w_min / b_f - 1e-9)))
+        n_f += n_f % 2
+    else:
+        n_f = n_rows if left_fine else n_rows * step
+        if n_f % 2 or n_f % step:
+            need = "an even number" if left_fine or step == 1 else "any number"
+            raise ValueError(
+                f"transverse_layers={n_rows!r}; a 2D close_packed_x tube with density ratio {q:.4g} needs "
+                f"{need} of left rows (the finer block's rows must alternate periodically)"
+            )
+    n_c = n_f // step
+    fine, coarse = ((a_f, b_f), n_f), ((a_c, b_c), n_c)
+    (sL, nL), (sR, nR) = (fine, coarse) if left_fine else (coarse, fine)
+    return np.array(sL), np.array(sR), nL, nR, step
+
+
+def _block_nn(lattice: str, s, row_step: int, coarse: bool) -> float:
+    """Nearest-neighbour distance of one block: :func:`_nn_distance`, or ``min(a, b)``
+    for the rectangular coarser block of a 2D ``close_packed_x`` tube (``row_step = 2``)."""
+    if row_step == 2 and coarse:
+        return float(np.min(s))
+    return _nn_distance(lattice, s)
+
+
+def _block_points(lattice: str, lo, s, cells, rect_phase: float | None = None) -> np.ndarray:
+    """Sites of one block: :func:`_points`, or with ``rect_phase`` a rectangular block
+    of one x-phase (the coarser block of a 2D ``close_packed_x`` tube with
+    ``row_step = 2``): ``x = lo_x + (i + rect_phase) a``, ``y = lo_y + (k + 1/4) b``,
+    i.e. on every other row of the finer block."""
+    if rect_phase is None:
+        return _points(lattice, lo, s, cells)
+    i, k = np.meshgrid(np.arange(cells[0]), np.arange(cells[1]), indexing="ij")
+    return np.stack([lo[0] + (i.ravel() + rect_phase) * s[0], lo[1] + (k.ravel() + 0.25) * s[1]], axis=-1)
+
+
 def _points(lattice: str, lo, s, cells, first_phase: int = 0) -> np.ndarray:
     """Lattice sites in the shock-tube frame (see :func:`_frame`).
 
-    ``first_phase = 1`` starts the x stacking with a B row/layer (close-packed only).
+    ``first_phase = 1`` starts the x stacking with a B row/layer (close_packed only).
     """
     ndim = len(lo)
     if lattice == "cubic" or ndim == 1:
         return lattice_points("cubic", lo, s, cells)
+    if lattice == "close_packed_x":  # the library's close-packed lattice: rows along x
+        return lattice_points("close_packed", lo, s, cells)
     if first_phase % 2:  # one extra plane in front, then drop it
         lo1 = [lo[0] - s[0], *lo[1:]]
         pts = _points(lattice, lo1, s, [cells[0] + 1, *cells[1:]])
@@ -371,8 +512,10 @@ class ShockTubeIC:
     x (N, ndim), v (N, 3), B (N, 3), m (N,) equal masses, u (N,) specific internal
     energy, h (N,) smoothing lengths; ``box`` periodic on all axes; left particles
     first (``n_left`` of them), then right.  Extra bookkeeping: the lattice kind, the
-    realised cell spacings and counts of each lattice, and ``seam_offset`` (see
-    module docstring; 0 when the right lattice tiles its half exactly).
+    realised cell spacings and counts of each lattice, ``seam_offset`` (see
+    module docstring; 0 when the right lattice tiles its half exactly) and
+    ``row_step`` (2D close_packed_x: the coarser block's rows lie on every
+    ``row_step``-th row of the finer block; 0 for the other lattices and in 1D/3D).
     """
 
     x: np.ndarray
@@ -388,7 +531,7 @@ class ShockTubeIC:
     x_interface: float
     x_min: float
     x_max: float
-    lattice: str = "cubic"
+    lattice: str = "close_packed_x"
     hfact: float = 1.2
     spacing_left: tuple[float, ...] = field(default=())
     spacing_right: tuple[float, ...] = field(default=())
@@ -396,6 +539,7 @@ class ShockTubeIC:
     cells_right: tuple[int, ...] = field(default=())
     seam_offset: float = 0.0
     boundary: str = "periodic"
+    row_step: int = 0
 
     @property
     def ndim(self) -> int:
@@ -469,7 +613,7 @@ def shock_tube(
     x_min: float = -0.5,
     x_max: float = 0.5,
     x_interface: float = 0.0,
-    lattice: str = "cubic",
+    lattice: str = "close_packed_x",
     hfact: float = 1.2,
     transverse_layers: int | Sequence[int] | None = None,
     boundary: str = "periodic",
@@ -486,19 +630,21 @@ def shock_tube(
         Adiabatic index (``u = P / ((gamma-1) rho)``).
     ndim : 1, 2 or 3
     nx : int >= 4
-        Number of left-state lattice planes (particles along x for cubic) across
-        ``[x_min, x_interface]``; the plane spacing is adjusted slightly when
-        ``(x_max - x_min) nx / (x_interface - x_min)`` is not an integer.
+        Number of left-state cells along x across ``[x_min, x_interface]`` (sites per
+        row for close_packed_x, planes for cubic and close_packed); the spacing is
+        adjusted slightly when ``(x_max - x_min) nx / (x_interface - x_min)`` is not
+        an integer.
     x_min, x_max : float
         Region of interest; the box along x is ``[x_interface - L, x_interface + L)``.
     x_interface : float in (x_min, x_max)
-    lattice : 'cubic' or 'close_packed' (in 1D both are the uniform line)
+    lattice : 'close_packed_x' (default), 'cubic' or 'close_packed' (module
+        docstring; in 1D all are the uniform line)
     hfact : float > 0
         ``h = hfact (m/rho)^(1/ndim)``.
     transverse_layers : int or (ndim-1) ints, optional
         Transverse box width in left-state lattice rows per transverse axis (even
-        along z for 3D close_packed).  Default: 6 rows of the coarser lattice (see module
-        docstring).
+        along z for 3D close_packed, along y and z for 3D close_packed_x; 2D
+        close_packed_x: even for the finer block).  Default: see the module docstring.
     boundary : 'periodic' or 'fixed'
         'periodic': the double tube of the module docstring.  'fixed': the left state
         fills ``[x_min - reservoir[0], x_interface)`` and the right state
@@ -536,8 +682,8 @@ def shock_tube(
         raise ValueError(f"x_min={x_min}, x_max={x_max}; allowed: finite with x_min < x_max")
     if not (np.isfinite(x_interface) and x_min < x_interface < x_max):
         raise ValueError(f"x_interface={x_interface}; allowed: x_min < x_interface < x_max = ({x_min}, {x_max})")
-    if lattice not in KINDS:
-        raise ValueError(f"lattice={lattice!r}; allowed: {', '.join(repr(k) for k in KINDS)}")
+    if lattice not in LATTICES:
+        raise ValueError(f"lattice={lattice!r}; allowed: {', '.join(repr(k) for k in LATTICES)}")
     hfact_f = float(hfact)
     if not (np.isfinite(hfact_f) and hfact_f > 0):
         raise ValueError(f"hfact={hfact!r}; allowed: finite and > 0")
@@ -567,15 +713,20 @@ def shock_tube(
     cells_L = [n_xL]
     cells_R = [0]
     sR = np.empty(ndim)
-    for k in range(1, ndim):
+    row_step = 0
+    if lattice == "close_packed_x" and ndim == 2:
+        sL, sR, nL, nR, row_step = _mirror_rows_2d(left, right, a_L, hfact_f, None if layers is None else layers[0])
+        cells_L.append(nL)
+        cells_R.append(nR)
+    for k in range(1, ndim if row_step == 0 else 1):
         ev = even_t[k - 1]
         if layers is None:
-            nL = _default_layers(sL[k], sR_nom[k], ev)
+            nL = _default_layers(sL[k], sR_nom[k], ev, _min_rows(f_t[k - 1], ev))
         else:
             nL = layers[k - 1]
             if ev and nL % 2:
                 raise ValueError(
-                    f"transverse_layers={transverse_layers!r}; the close_packed lattice needs an even "
+                    f"transverse_layers={transverse_layers!r}; the {lattice} lattice needs an even "
                     f"number of rows along axis {k} (allowed: even integers >= 2)"
                 )
         W = nL * sL[k]
@@ -595,11 +746,12 @@ def shock_tube(
         n_xR = nq
         seam_offset = 0.0
     else:
-        # the end planes are half a plane spacing from each block edge, so the seam's x gap
-        # is (sL + sR)/2 + seam_offset; never let it be tighter than the main interface's
-        # gap or the finer plane spacing, whichever is smaller
-        near_gap = 0.5 * (sL[0] + sR[0])
-        nn_fine = min(_nn_distance(lattice, sL), _nn_distance(lattice, sR))
+        # the seam's x gap is the main interface's (_interface_gap) + seam_offset; never
+        # let it be tighter than the main interface's gap or the finer nn distance,
+        # whichever is smaller
+        near_gap = _interface_gap(lattice, sL[0], sR[0], ndim)
+        nn_fine = min(_block_nn(lattice, sL, row_step, left.rho < right.rho),
+                      _block_nn(lattice, sR, row_step, right.rho < left.rho))
         allowed_dev = min(0.0, nn_fine - near_gap)
         cands = [n for n in (int(np.floor(q)), int(np.ceil(q))) if n >= 1 and L - n * sR[0] >= allowed_dev]
         if not cands:
@@ -619,10 +771,13 @@ def shock_tube(
         hi=(x_interface + (n_xR * sR[0] if fixed else L), *[0.5 * w for w in W]),
         periodic=(not fixed,) + (True,) * (ndim - 1),
     )
-    xL = _points(lattice, [x_interface - L_left, *lo_t], sL, cells_L)
+    rect_L = 0.75 if row_step == 2 and left.rho < right.rho else None   # the coarser block: last plane a/4
+    rect_R = 0.25 if row_step == 2 and right.rho <= left.rho else None  # before / first plane a/4 after x_i
+    xL = _block_points(lattice, [x_interface - L_left, *lo_t], sL, cells_L, rect_L)
     # close-packed: the right block continues the left's row/layer alternation
     # (ABAB...), so equal densities give one perfect lattice across the interface
-    xR = _points(lattice, [x_interface, *lo_t], sR, cells_R, first_phase=n_xL % 2)
+    xR = (_block_points(lattice, [x_interface, *lo_t], sR, cells_R, rect_R) if rect_R is not None
+          else _points(lattice, [x_interface, *lo_t], sR, cells_R, first_phase=n_xL % 2))
     x = np.concatenate([xL, xR], axis=0)
     # right sites past x_interface + L (only when seam_offset < 0) wrap to the far seam
     if not fixed:
@@ -661,6 +816,7 @@ def shock_tube(
         cells_right=tuple(int(c) for c in cells_R),
         seam_offset=seam_offset,
         boundary=boundary,
+        row_step=row_step,
     )
 
 
