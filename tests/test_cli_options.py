@@ -41,7 +41,7 @@ def test_history_starts_at_zero_with_about_ten_rows(tmp_path, monkeypatch):
 
     def spy(*a, **kw):
         result = real(*a, **kw)
-        seen["result"], seen["chunk"] = result, kw["chunk_steps"]
+        seen["result"] = result
         return result
 
     monkeypatch.setattr(driver, "run", spy)
@@ -50,8 +50,8 @@ def test_history_starts_at_zero_with_about_ten_rows(tmp_path, monkeypatch):
     assert hist[0]["time"] == 0.0 and hist[0]["step"] == 0
     assert len(hist) >= 10 and hist[-1]["time"] == 0.05
     assert _run(tmp_path, "--t-end", "0.05", "--diagnostics-every", "7", out="b") == 0
-    assert seen["chunk"] == 7
-    assert all(b["step"] - a["step"] <= 7 for a, b in zip(seen["result"].history, seen["result"].history[1:]))
+    gaps = [b["step"] - a["step"] for a, b in zip(seen["result"].history, seen["result"].history[1:])]
+    assert gaps[0] == 7 and all(g <= 7 for g in gaps)   # chunks of 7 steps, the last one cut at t_end
 
 
 def test_compile_and_run_times_reported_apart(tmp_path, capsys):
