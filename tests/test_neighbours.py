@@ -1,4 +1,4 @@
-"""Neighbour search: both backends against a numpy brute-force reference.
+"""Neighbour search: every backend against a numpy brute-force reference.
 
 The reference takes every pair, the minimum image along periodic axes and the plain
 difference along open axes, exactly as ``Box.minimum_image`` does.
@@ -17,7 +17,7 @@ from spmhd_jax.neighbours import NeighbourList, NeighbourSearch, cell_list, kdtr
 
 R_KERNEL = 2.0
 SKIN = 0.15
-BACKENDS = ["native", "jaxmd"]
+BACKENDS = ["native", "jaxmd", "cells"]
 
 
 # ----------------------------------------------------------------------------------
@@ -183,7 +183,7 @@ def test_pairs_skin_and_rebuild(backend, ndim, kind):
     assert bool(_jit_needs(search, jnp.asarray(x4), jnp.asarray(h2), nl))
 
 
-def test_lattice_3d_periodic_both_backends_same_set():
+def test_lattice_3d_periodic_every_backend_same_set():
     box = Box((0.0,) * 3, (1.0,) * 3, (True,) * 3)
     x, h = lattice_3d(10, jitter=0.02)
     sets = []
@@ -192,8 +192,8 @@ def test_lattice_3d_periodic_both_backends_same_set():
         nl = search.allocate(x, h)
         sets.append(as_matrix(nl))
     ref = brute_force(x, h, box, (1 + SKIN) * R_KERNEL)
-    np.testing.assert_array_equal(sets[0], ref)
-    np.testing.assert_array_equal(sets[1], ref)
+    for got in sets:
+        np.testing.assert_array_equal(got, ref)
     assert 60 < ref.sum(1).mean() < 110   # ~ 4π/3 (2.76)^3 = 88
 
 
@@ -276,7 +276,7 @@ def test_overflow_detected_in_jit_and_fixed_by_reallocation(backend):
     assert not bool(big.overflow)
     assert big.capacity == int(np.ceil(1.3 * ref.sum(1).max()))
     np.testing.assert_array_equal(as_matrix(big), ref)
-    if backend == "native":   # (jax-md: one compile fewer; its build is tested elsewhere)
+    if backend != "jaxmd":   # (jax-md: one compile fewer; its build is tested elsewhere)
         nl_b, ovf_b = step(jnp.asarray(x), jnp.asarray(h), big)
         assert not bool(ovf_b)
         np.testing.assert_array_equal(as_matrix(nl_b), ref)
@@ -630,6 +630,8 @@ def _prefix_pairs(idx, length):
     ("native", 3, "periodic", "lattice"),    # the cell list
     ("native", 2, "mixed", "contrast"),      # the k-d tree (max h > 2 min h)
     ("jaxmd", 2, "mixed", "contrast"),
+    ("cells", 3, "periodic", "lattice"),
+    ("cells", 2, "mixed", "contrast"),
 ])
 def test_rows_put_the_near_entries_first_and_support_prefix_holds_the_supports(backend, ndim, kind, scene):
     """Every backend orders its rows: the entries of eq. (3) (|r| < R (1 + δ) max(h⁰_a, h⁰_b),

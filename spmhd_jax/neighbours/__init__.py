@@ -79,6 +79,13 @@ grow with a density contrast.  Both give the pair set of (1) bit for bit.
 ``jaxmd`` (``neighbours.jaxmd``): ``jax_md.partition.neighbor_list`` with one global
 cutoff ``(1 + s) R max(h)`` chosen at allocation, each row filtered to (1): the same pair
 set, kept as a cross-check.  jax-md is imported only by this backend.
+
+``cells`` (``neighbours.device_cells``): a sort-based cell list written in JAX, traced
+into the step, so that a step on a GPU makes no host round trip: per-particle radii,
+the same pair set as the native search (bit for bit on a CPU), no limit beyond those of
+``NeighbourSearch`` (the grid's key space is fixed at allocation, the cells' widths
+follow h and the particles at each build).  Slower than the native search on a CPU; its
+candidate count grows with a density contrast (one cell width for all particles).
 """
 from __future__ import annotations
 
@@ -92,6 +99,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..box import Box
+from .device_cells import DeviceCellsBackend
 from .jaxmd import JaxMDBackend
 from .native import NativeBackend
 
@@ -173,7 +181,8 @@ class Backend(Protocol):
         build at h; ``needs_rebuild`` is True where they do not."""
 
 
-BACKENDS: dict[str, Backend] = {"native": NativeBackend(), "jaxmd": JaxMDBackend()}
+BACKENDS: dict[str, Backend] = {"native": NativeBackend(), "jaxmd": JaxMDBackend(),
+                                "cells": DeviceCellsBackend()}
 
 
 def _choose_capacity(counts, margin, n):
@@ -188,9 +197,10 @@ class NeighbourSearch:
 
     Frozen and hashable (a static jit argument).  ``backend`` names one of ``BACKENDS``:
     ``'native'`` (host cell list or k-d tree through an FFI call, per-particle radii; the
-    default) or ``'jaxmd'`` (jax-md cell list with one global cutoff, filtered to the
-    same pair set).  ``near_margin``: δ of eq. (3), at most the skin.  See the module
-    docstring for the exact semantics.
+    default), ``'jaxmd'`` (jax-md cell list with one global cutoff, filtered to the
+    same pair set) or ``'cells'`` (a cell list in JAX, searched on the device).
+    ``near_margin``: δ of eq. (3), at most the skin.  See the module docstring for the
+    exact semantics.
     """
 
     box: Box
