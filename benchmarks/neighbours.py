@@ -4,6 +4,7 @@ Run from the repository root::
 
     python -m benchmarks.neighbours            # all cases, prints a table
     python -m benchmarks.neighbours --quick    # 32³ cases only
+    python -m benchmarks.neighbours --slab     # the Orszag-Tang slabs, native and cells only
 
 Each (backend, case) runs in its own subprocess, so that its peak resident memory
 (``resource.getrusage(RUSAGE_SELF).ru_maxrss``, minus the value after imports and set
@@ -11,7 +12,10 @@ up) is its own.  Build times are of the jitted ``NeighbourSearch.build`` after a
 warm-up call, the median of a few repeats, as wall time and as process CPU time (all
 threads).  The native search appears as ``native/cells`` (its numba cell list, used
 where h is nearly uniform) or ``native/tree`` (its k-d tree, used for the contrast
-cases); on the lattices the tree is also timed on its own.  jax-md cases whose candidate matrix (N × 3^d × cell capacity entries) is
+cases); on the lattices the tree is also timed on its own.  ``cells`` is the cell list
+in JAX (``neighbours.device_cells``), timed on the same cases and on the 3D Orszag-Tang
+slabs (``setups.make_scene("orszag-tang", nx=32 or 64, nz=24, lattice="close_packed")``,
+the scene's own box and h).  jax-md cases whose candidate matrix (N × 3^d × cell capacity entries) is
 predicted to need more than ``JAXMD_LIMIT_GB`` are skipped, with the prediction
 printed.
 
@@ -20,7 +24,7 @@ The pair-layout measurement times one SPH density sum ρ_a = Σ_b m_b W(|r_ab|, 
 dense rows (N, K) gathered with ``jnp.take(..., mode='fill')`` and a masked row sum,
 versus padded sparse pairs (P,) reduced with ``jax.ops.segment_sum``.
 
-Results go to ``benchmarks/results/neighbours.json``.
+Results go to ``benchmarks/results/neighbours.json`` (``--slab``: ``neighbours_slab.json``).
 """
 from __future__ import annotations
 
@@ -53,7 +57,22 @@ def lattice(n, lo=0.0, hi=1.0):
 
 
 def scene(case):
-    """(x, h, description) for a named case; 3D periodic unit box, h = 1.2 dx."""
+    """(x, h, description, box) for a named case: the lattices and contrasts in the 3D
+    periodic unit box, h = 1.2 dx; ``slab<nx>`` the Orszag-Tang close-packed slab."""
+    from spmhd_jax.box import Box
+
+    if case.startswith("slab"):
+        from spmhd_jax import setups
+
+        nx = int(case[len("slab"):])
+        sc = setups.make_scene("orszag-tang", nx=nx, nz=24, lattice="close_packed")
+        return (np.asarray(sc.state.x), np.asarray(sc.state.h),
+                f"Orszag-Tang slab nx={nx}, nz=24, close packed", sc.config.box)
+    x, h, desc = _unit_box_scene(case)
+    return x, h, desc, Box((0.0,) * 3, (1.0,) * 3, (True,) * 3)
+
+
+def _unit_box_scene(case):
     if case.startswith("lattice"):
         n = int(case[len("lattice"):])
         x, dx = lattice(n)
@@ -94,19 +113,17 @@ def child_build(backend, case, repeats):
     import jax
 
     import spmhd_jax  # noqa: F401
-    from spmhd_jax.box import Box
     from spmhd_jax.neighbours import NeighbourSearch, cell_list
 
     if backend == "jaxmd":
         import jax_md  # noqa: F401  (import cost and memory not charged to the build)
-    x, h, desc = scene(case)
+    x, h, desc, box = scene(case)
     xj, hj = jax.numpy.asarray(x), jax.numpy.asarray(h)
-    box = Box((0.0,) * 3, (1.0,) * 3, (True,) * 3)
-    search = NeighbourSearch(box, R_KERNEL, SKIN, "jaxmd" if backend == "jaxmd" else "native")
+    search = NeighbourSearch(box, R_KERNEL, SKIN, backend if backend in ("jaxmd", "cells") else "native")
     if backend == "tree":   # the native search's k-d tree, also where the cell list applies
         cell_list.applies = lambda *args: False
     path = None
-    if backend != "jaxmd":
+    if backend in ("native", "tree"):
         path = "cells" if cell_list.applies(x, h, box, search.search_factor) else "tree"
     rss0 = _maxrss_bytes()
     t0 = time.perf_counter()
@@ -146,12 +163,10 @@ def child_layout(case, repeats):
     import jax.numpy as jnp
 
     import spmhd_jax  # noqa: F401
-    from spmhd_jax.box import Box
     from spmhd_jax.neighbours import NeighbourSearch
 
-    x, h, desc = scene(case)
+    x, h, desc, box = scene(case)
     n = len(x)
-    box = Box((0.0,) * 3, (1.0,) * 3, (True,) * 3)
     nl = NeighbourSearch(box, R_KERNEL, SKIN).allocate(x, h)
     idx = np.asarray(nl.idx)
     K = idx.shape[1]
@@ -233,6 +248,7 @@ def run_child(args, timeout=1800):
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="32^3 cases only")
+    ap.add_argument("--slab", action="store_true", help="the Orszag-Tang slabs (nx = 32, 64), native and cells only")
     ap.add_argument("--child", nargs="+", help=argparse.SUPPRESS)
     a = ap.parse_args(argv)
     if a.child:
@@ -248,15 +264,23 @@ def main(argv=None):
     cases = [("lattice32", 5), ("contrast12", 5), ("contrast32", 5)]
     if not a.quick:
         cases.insert(1, ("lattice64", 3))
+    slabs = [("slab32", 5), ("slab64", 5)]
+    backends = ("native", "tree", "jaxmd", "cells")
+    if a.slab:
+        cases, backends = slabs, ("native", "cells")
+    elif not a.quick:
+        cases += slabs
     results, skipped = [], []
     bpp_jaxmd = None   # measured jax-md bytes per candidate entry, from the first case
-    for backend in ("native", "tree", "jaxmd"):
+    for backend in backends:
         for case, reps in cases:
             if backend == "tree" and not case.startswith("lattice"):
                 continue   # the contrast cases' native search is the tree already
+            if backend == "jaxmd" and case.startswith("slab"):
+                continue   # a slab thinner than 3 search radii: jax-md refuses it
             print(f"  running {backend:6s} {case} ...", file=sys.stderr, flush=True)
             if backend == "jaxmd":
-                x, h, _ = scene(case)
+                x, h, _, _ = scene(case)
                 pred = jaxmd_candidate_bytes(x, h)
                 if bpp_jaxmd is not None:
                     pred = pred * bpp_jaxmd
@@ -272,11 +296,13 @@ def main(argv=None):
                 skipped.append(dict(backend=backend, case=case, reason="failed: " + r["error"][-300:]))
                 continue
             if backend == "jaxmd" and bpp_jaxmd is None:
-                x, h, _ = scene(case)
+                x, h, _, _ = scene(case)
                 bpp_jaxmd = max(1.0, r["peak_rss_delta_mb"] * 2**20 / jaxmd_candidate_bytes(x, h))
             results.append(r)
-    print("  running layout lattice32 ...", file=sys.stderr, flush=True)
-    layout = run_child(["layout", "lattice32", "20"])
+    layout = None
+    if not a.slab:
+        print("  running layout lattice32 ...", file=sys.stderr, flush=True)
+        layout = run_child(["layout", "lattice32", "20"])
 
     # ---- table
     hdr = (f"{'backend':14s} {'case':11s} {'N':>7s} {'K':>5s} {'<nb>':>6s} {'wall us/p':>10s} "
@@ -284,7 +310,7 @@ def main(argv=None):
     lines = ["Neighbour build (jitted NeighbourSearch.build, 3D periodic, R=2, s=0.15, h=1.2dx; "
              "median of repeats after warm-up)", hdr, "-" * len(hdr)]
     for r in results:
-        label = r["backend"] if r["backend"] == "jaxmd" else f"native/{r['native_path']}"
+        label = r["backend"] if r["backend"] in ("jaxmd", "cells") else f"native/{r['native_path']}"
         lines.append(f"{label:14s} {r['case']:11s} {r['n']:7d} {r['capacity']:5d} "
                      f"{r['mean_neighbours']:6.1f} {r['build_wall_us_per_particle']:10.2f} "
                      f"{r['build_cpu_us_per_particle']:9.2f} {r['peak_rss_delta_mb']:8.0f} "
@@ -292,7 +318,9 @@ def main(argv=None):
     for s in skipped:
         lines.append(f"{s['backend']:14s} {s['case']:11s} {s.get('n', 0):7d}  {s['reason']}")
     lines.append("")
-    if "error" in layout:
+    if layout is None:
+        pass
+    elif "error" in layout:
         lines.append("pair layout: failed\n" + layout["error"])
     else:
         lines.append(f"Pair layout, SPH density sum (M4), {layout['description']}, N={layout['n']}, "
@@ -307,14 +335,15 @@ def main(argv=None):
 
     import jax
     import scipy
-    RESULTS.parent.mkdir(parents=True, exist_ok=True)
+    results_path = RESULTS.with_name("neighbours_slab.json") if a.slab else RESULTS
+    results_path.parent.mkdir(parents=True, exist_ok=True)
     meta = dict(python=platform.python_version(), jax=jax.__version__, scipy=scipy.__version__,
                 cpus=os.cpu_count(), load_average_at_start=load_start,
                 load_average_at_end=os.getloadavg(), machine=platform.machine(),
                 date=time.strftime("%Y-%m-%d %H:%M:%S"))
-    RESULTS.write_text(json.dumps(dict(meta=meta, builds=results, skipped=skipped, layout=layout,
+    results_path.write_text(json.dumps(dict(meta=meta, builds=results, skipped=skipped, layout=layout,
                                        table=table), indent=2))
-    print(f"\nwrote {RESULTS.relative_to(Path.cwd()) if RESULTS.is_relative_to(Path.cwd()) else RESULTS}")
+    print(f"\nwrote {results_path.relative_to(Path.cwd()) if results_path.is_relative_to(Path.cwd()) else results_path}")
 
 
 if __name__ == "__main__":
