@@ -274,3 +274,18 @@ def test_ensemble_with_cells_gives_the_native_ensemble():
     assert np.asarray(a.n_builds).tolist() == np.asarray(b.n_builds).tolist()
     for f in ("x", "v", "u"):
         assert _relative(getattr(a.state, f), getattr(b.state, f)) <= 1e-12, f
+
+
+@pytest.mark.slow
+def test_restart_with_cells_continues_bit_for_bit(tmp_path):
+    """The rows depend on the build's positions and h, not on the allocation's key space
+    (while h stays above half its allocation value): a run of the 2D Orszag-Tang vortex
+    at 16² to t = 0.1 and its restart from the snapshot at t = 0.05 end with the same
+    bits in every leaf of the carry."""
+    scene = setups.make_scene("orszag-tang", ndim=2, nx=16, resistivity="price_monaghan2005")
+    scene = Scene(scene.state, scene.config.replace(neighbour_backend="cells"), scene.params, scene.meta)
+    full = driver.run(scene, 0.1, snapshot_times=[0.05], out_dir=tmp_path / "full", chunk_steps=20)
+    cont = driver.restart(tmp_path / "full" / "snap_00001.npz", 0.1, out_dir=tmp_path / "cont", chunk_steps=20)
+    assert int(cont.carry.n_steps) == int(full.carry.n_steps) == 16
+    for x, y in zip(jax.tree_util.tree_leaves(full.carry), jax.tree_util.tree_leaves(cont.carry)):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))

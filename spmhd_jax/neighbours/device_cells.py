@@ -20,7 +20,9 @@ cells in use follow h and the particles at each build,
 
 so h may grow to the limit of ``NeighbourSearch`` (L/2 along a periodic axis) or shrink
 to half its allocation maximum before the cells stop following it (they are then wider
-than needed: more candidates, the same rows).  At most ``MAX_CELLS_PER_PARTICLE`` N + 64
+than needed: more candidates, the same rows).  While they follow, the rows depend only
+on the build's (x, h), not on the allocation (a restart from a snapshot's build
+positions gives the same rows).  At most ``MAX_CELLS_PER_PARTICLE`` N + 64
 keys: an open box with distant clumps gets fewer, wider cells.  Positions are binned in
 float64, the keys sorted (``jnp.argsort``, stable: a cell's particles in index order),
 and each cell's range of the sorted order found by ``jnp.searchsorted``.
