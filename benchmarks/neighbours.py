@@ -343,7 +343,8 @@ def main(argv=None):
                 date=time.strftime("%Y-%m-%d %H:%M:%S"))
     results_path.write_text(json.dumps(dict(meta=meta, builds=results, skipped=skipped, layout=layout,
                                        table=table), indent=2))
-    print(f"\nwrote {results_path.relative_to(Path.cwd()) if results_path.is_relative_to(Path.cwd()) else results_path}")
+    shown = results_path.relative_to(Path.cwd()) if results_path.is_relative_to(Path.cwd()) else results_path
+    print(f"\nwrote {shown}")
 
 
 if __name__ == "__main__":

@@ -42,7 +42,8 @@ the near entries first, each list in the order visited (slot by slot, and in a s
 all, also where a row is truncated (``count > K``: ``overflow``).
 
 Memory.  A block holds ``B · 3^d ≈ BLOCK_CANDIDATES_CPU`` candidates (on an accelerator
-``BLOCK_CANDIDATES_ACCELERATOR``) and its lists (B, 2K), whatever N.  The candidate count
+``BLOCK_CANDIDATES_ACCELERATOR``) and its lists (B, 2K), at most ``BLOCK_LIST_ENTRIES``,
+whatever N.  The candidate count
 per particle is ``3^d`` times the fullest cell's occupancy of its block, which grows with
 a density contrast (one cell width for all particles; the native k-d tree does not).
 
@@ -74,6 +75,8 @@ MAX_CELLS_PER_PARTICLE = 8
 # candidates (fewer blocks and loop iterations, each a kernel launch)
 BLOCK_CANDIDATES_CPU = 1 << 17
 BLOCK_CANDIDATES_ACCELERATOR = 1 << 22
+# and at most this many entries in a block's near and far lists (B × 2K int32: 64 MB)
+BLOCK_LIST_ENTRIES = 1 << 24
 
 
 class CellsAux(eqx.Module):
@@ -196,9 +199,9 @@ def search_rows(search, ncell, K, x, h, first=0, n_rows=None):
     factor, near_factor = float(search.search_factor), float(search.near_factor)
     S = math.prod(3 if c >= 3 else c for c in ncell)
     per_block = BLOCK_CANDIDATES_CPU if jax.default_backend() == "cpu" else BLOCK_CANDIDATES_ACCELERATOR
-    B = max(1, min(n_rows, per_block // S))
-    n_blocks = -(-n_rows // B)
     width = max(K, 1)
+    B = max(1, min(n_rows, per_block // S, BLOCK_LIST_ENTRIES // (2 * width)))
+    n_blocks = -(-n_rows // B)
 
     def block(q):
         """Rows, counts and near counts of the queries q (B,)."""
@@ -207,9 +210,9 @@ def search_rows(search, ncell, K, x, h, first=0, n_rows=None):
         cells, exists = _stencil(search, ncell, used, [c[a] for c in coords])
         start = starts[cells]
         length = jnp.where(exists & live[:, None], starts[cells + 1] - start, 0)
-        xa = [xk[a][:, None] for xk in (x[:, k] for k in range(d))]
+        xa = [x[a, k][:, None] for k in range(d)]
         ha = h[a][:, None]
-        rows_ = jnp.arange(B, dtype=jnp.int32)[:, None] * (2 * width)
+        row_base = jnp.arange(B, dtype=jnp.int32)[:, None] * (2 * width)
         drop = B * 2 * width + jnp.arange(B * S, dtype=jnp.int32).reshape(B, S)
 
         def body(carry):
@@ -237,7 +240,7 @@ def search_rows(search, ncell, K, x, h, first=0, n_rows=None):
                 at_far = nf[:, None] + (both >> 16) - 1
                 slot = jnp.where(near, at_near, width + at_far)
                 # every update its own index (the dropped ones past the end)
-                slot = jnp.where((near & (at_near < K)) | (far & (at_far < K)), rows_ + slot, drop)
+                slot = jnp.where((near & (at_near < K)) | (far & (at_far < K)), row_base + slot, drop)
                 lists = lists.at[slot.reshape(-1)].set(b.reshape(-1), mode="drop", unique_indices=True)
             nn = nn + jnp.sum(near, axis=1, dtype=jnp.int32)
             nf = nf + jnp.sum(far, axis=1, dtype=jnp.int32)
