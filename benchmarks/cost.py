@@ -69,13 +69,14 @@ def _scene(kind: str, n: int, layers: int, lattice: str, with_mhd: bool, dtype: 
     from spmhd_jax.config import Config, default_params
     from spmhd_jax.scene import Scene
     from spmhd_jax.setups.lattice import make_lattice
-    from spmhd_jax.state import make_state
+    from spmhd_jax.state import make_state, restricted_to
 
     dt_ = jnp.float32 if dtype == "float32" else jnp.float64
     if kind == "ot":
         scene = setups.make_scene("orszag-tang", ndim=3, nx=n, nz=layers, lattice=lattice)
         if not with_mhd:
-            scene = Scene(scene.state, scene.config.replace(mhd=False), scene.params, scene.meta)
+            hydro = scene.config.replace(mhd=False)
+            scene = Scene(restricted_to(scene.state, hydro), hydro, scene.params, scene.meta)
     else:
         lat = make_lattice("cubic", (0.0,) * 3, (1.0,) * 3, 1.0 / n, perturbation=0.05 / n, seed=1)
         v = 0.1 * np.random.default_rng(2).standard_normal((lat.n, 3))

@@ -9,6 +9,12 @@ Config itself).  The scene is built from the setup keys, then the Config options
 applied (``Config.replace``, with Config's own checks) and the Params rebuilt for the new
 Config with the parameters given (``apply_options``).
 
+Before anything is allocated, a run is estimated (``spmhd_jax.sizing``): one whose
+particles would not fit in the machine's available memory is refused in one line (the
+particle count, the estimate, the limit); one estimated to take more than an hour is
+confirmed first: the question is asked on a terminal, ``--yes`` skips it, and without a
+terminal (a batch job, a pipe) the run is refused in one line unless ``--yes`` is given.
+
 A failure prints one line ``spmhd: ...`` and exits with 2 (bad input, checked before
 compiling where it can be) or 1 (a run stopped by a failed check: the Status and the
 last good snapshot); ``--debug`` shows the exception instead.  The files written are
@@ -229,6 +235,38 @@ def _check_advancing(args) -> None:
         chunk_steps(None, 1.0, args.diagnostics_every)
 
 
+def confirm_long_run(scene, t_end, yes: bool, dt=None) -> None:
+    """The run of ``scene`` to ``t_end`` checked against the available memory and, where
+    its estimated time (``sizing.estimate_run``; ``dt``: the carry's next Δt where known)
+    exceeds ``sizing.LONG_RUN_S``, confirmed: asked on a terminal unless ``yes``, refused
+    in one line (CLIError) without a terminal or on several processes unless ``yes``."""
+    from . import sizing
+
+    size = sizing.scene_size(scene)
+    try:
+        sizing.check_memory(size, "run")
+    except ValueError as err:
+        raise CLIError(str(err)) from None
+    est = sizing.estimate_run(scene, t_end, dt)
+    if est["seconds"] <= sizing.LONG_RUN_S or yes:
+        return
+    line = (f"{sizing.count(size.n)} particles ({size.kind}) for about {est['steps']:.3g} steps to t = {t_end:g} would take "
+            f"about {sizing.duration(est['seconds'])} (a rough estimate: "
+            f"{sizing.NS_PER_PARTICLE_STEP[size.ndim, size.mhd]:.0f} ns per particle-step)")
+    try:
+        terminal = sys.stdin is not None and sys.stdin.isatty()
+    except (AttributeError, ValueError):   # replaced or closed
+        terminal = False
+    if not terminal or jax.process_count() > 1:
+        raise CLIError(f"{line}; pass --yes to run it")
+    try:
+        answer = input(f"spmhd: {line}; run it? [y/N] ")
+    except EOFError:
+        answer = ""
+    if answer.strip().lower() not in ("y", "yes"):
+        raise CLIError("not run: the long run was not confirmed (--yes runs it without asking)")
+
+
 def _out_dir(path, warn: bool = True) -> Path:
     out = Path(path)
     if out.exists() and not out.is_dir():
@@ -322,6 +360,7 @@ def _run(args) -> int:
     spec = setups.SETUPS[args.setup]
     if t_end is None:
         t_end = _positive_time("t_end", scene.meta.get("t_end", spec.t_end))
+    confirm_long_run(scene, t_end, args.yes)
     out = _out_dir(args.out)
     return _advance(lambda **kw: driver.run(scene, t_end, **kw), scene, t_end, out,
                     args, output_name(scene, args.setup), args.setup)
@@ -332,17 +371,22 @@ def _restart(args) -> int:
 
     _check_advancing(args)
     t_end = _positive_time("--t-end", args.t_end)
+    snapshot = Path(args.snapshot)
     try:
-        scene, _, _ = io.restart(args.snapshot)
+        if snapshot.is_dir():   # a run's folder: its newest complete restart snapshot
+            snapshot = driver.newest_restart(snapshot)
+        scene, carry, _ = io.restart(snapshot)
     except (ValueError, FileNotFoundError) as err:
         raise CLIError(str(err)) from None
     if t_end <= float(scene.state.time):
         raise CLIError(f"--t-end {t_end}: the snapshot is at t = {float(scene.state.time)}; need a later time")
+    confirm_long_run(scene, t_end, args.yes, dt=float(carry.dt))
+    del carry
     # continued in the snapshot's own folder, its run's snapshots are expected there
-    out = _out_dir(Path(args.snapshot).parent if args.out is None else args.out, warn=args.out is not None)
+    out = _out_dir(snapshot.parent if args.out is None else args.out, warn=args.out is not None)
     setup = scene.meta.get("setup", "restart") if isinstance(scene.meta, dict) else "restart"
-    return _advance(lambda **kw: driver.restart(args.snapshot, t_end, **kw), scene, t_end, out, args,
-                    output_name(scene, setup), f"{setup} from {args.snapshot}")
+    return _advance(lambda **kw: driver.restart(snapshot, t_end, **kw), scene, t_end, out, args,
+                    output_name(scene, setup), f"{setup} from {snapshot}")
 
 
 def _plot(args) -> int:
@@ -421,6 +465,8 @@ def _parser():
         p.add_argument("--process-id", type=int, default=None, metavar="I",
                        help="this process's index, 0 … N-1 (process 0 writes the snapshots and pictures)")
         p.add_argument("--progress", action="store_true", help="show a progress bar")
+        p.add_argument("--yes", action="store_true",
+                       help="run a run estimated to take more than an hour without asking")
         p.add_argument("--debug", **debug)
 
     p_run = sub.add_parser("run", help="run a setup, write snapshots and a PNG")
@@ -433,7 +479,8 @@ def _parser():
                        help="floating-point precision of the state and parameters (default: float64)")
     advancing(p_run)
     p_restart = sub.add_parser("restart", help="continue the run that wrote a snapshot")
-    p_restart.add_argument("snapshot")
+    p_restart.add_argument("snapshot", help="a snapshot, or a run's folder: its newest complete restart "
+                                            "snapshot (checkpoint, snapshot)")
     p_restart.add_argument("--t-end", type=float, required=True, help="end time")
     p_restart.add_argument("--out", default=None, help="output folder (default: the snapshot's)")
     advancing(p_restart)

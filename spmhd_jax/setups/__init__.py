@@ -8,6 +8,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Callable
 
+import numpy as np
+
+from .. import sizing
 from ..scene import Scene
 from . import (alfven_wave, current_loop, divergence_advection, isolated_wave, mhd_blast, mhd_rotor, orszag_tang,
                shocktube_scene)
@@ -19,35 +22,62 @@ class SetupSpec:
     description: str
     defaults: dict
     build: Callable[[dict], Scene]
+    size: Callable[[dict], tuple]   # size(values) -> (particles, ndim, MHD), without building
     t_end: float
     figure: Callable  # figure(result, scene, png_path) -> dict of figures (or None)
 
 
 def _convert(key, value, default):
-    if not isinstance(value, str):
+    """``value`` of the setup key ``key`` as the type of its ``default``: a string (the
+    CLI's) is parsed; any other value must already be of that type (an int key takes an
+    int or an integral float, a float key any finite or infinite real number, None a
+    float or None, a bool key a bool, a string key a string): a one-line ValueError
+    otherwise, nothing is rounded or cast silently."""
+    kind = "float" if default is None else type(default).__name__
+    bad = ValueError(f"setup parameter {key}={value!r} is not a valid {kind}")
+    if isinstance(value, str):
+        text = value.strip()
+        try:
+            if default is None:
+                return None if text.lower() == "none" else float(text)
+            if isinstance(default, bool):
+                if text.lower() in ("1", "true", "yes", "on"):
+                    return True
+                if text.lower() in ("0", "false", "no", "off"):
+                    return False
+                raise ValueError
+            if isinstance(default, int):
+                return int(text)
+            if isinstance(default, float):
+                return float(text)
+        except ValueError:
+            raise bad from None
         return value
-    try:
-        if default is None:
-            return float(value)
-        if isinstance(default, bool):
-            if value.lower() in ("1", "true", "yes", "on"):
-                return True
-            if value.lower() in ("0", "false", "no", "off"):
-                return False
-            raise ValueError
-        if isinstance(default, int):
+    real = isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, (bool, np.bool_))
+    if isinstance(default, bool):
+        if isinstance(value, (bool, np.bool_)):
+            return bool(value)
+    elif isinstance(default, int):
+        if real and np.isfinite(value) and float(value) == int(value):
             return int(value)
-        if isinstance(default, float):
+    elif default is None:
+        if value is None or real:
+            return None if value is None else float(value)
+    elif isinstance(default, float):
+        if real:
             return float(value)
-    except ValueError:
-        raise ValueError(f"setup parameter {key}={value!r} is not a valid {type(default).__name__}") from None
-    return value
+    elif isinstance(default, str):
+        if isinstance(value, str):
+            return value
+    else:
+        return value
+    raise bad
 
 
 def _spec(name: str, module) -> SetupSpec:
     """A setup module exposes DESCRIPTION, DEFAULTS, T_END, build and figure."""
     return SetupSpec(name=name, description=module.DESCRIPTION, defaults=module.DEFAULTS, build=module.build,
-                     t_end=module.T_END, figure=module.figure)
+                     size=module.size, t_end=module.T_END, figure=module.figure)
 
 
 SETUPS = {
@@ -60,6 +90,7 @@ SETUPS = {
                     "waves reach [x_min, x_max]",
         defaults=shocktube_scene.DEFAULTS,
         build=shocktube_scene.build,
+        size=shocktube_scene.size,
         t_end=0.2,
         figure=shocktube_scene.figure,
     ),
@@ -75,9 +106,8 @@ SETUPS = {
 }
 
 
-def make_scene(name: str, **params) -> Scene:
-    """Build setup ``name`` with ``params`` overriding its defaults (unknown keys raise)."""
-    if name not in SETUPS:
+def _values(name: str, params: dict) -> tuple:
+    if not isinstance(name, str) or name not in SETUPS:
         raise ValueError(f"unknown setup {name!r}; available: {sorted(SETUPS)}")
     spec = SETUPS[name]
     unknown = sorted(set(params) - set(spec.defaults))
@@ -86,4 +116,29 @@ def make_scene(name: str, **params) -> Scene:
     values = dict(spec.defaults)
     for k, v in params.items():
         values[k] = _convert(k, v, spec.defaults[k])
+    return spec, values
+
+
+def estimate(name: str, **params) -> sizing.Size:
+    """The particle count, dimension and physics of ``make_scene(name, **params)`` from
+    the keys alone (``SetupSpec.size``: the lattices' cell counts, nothing built); its
+    ``memory`` is the run's estimated peak (``sizing.memory_bytes``).  The keys are
+    checked as ``make_scene`` checks them."""
+    spec, values = _values(name, params)
+    n, ndim, mhd = spec.size(values)
+    return sizing.Size(int(n), int(ndim), bool(mhd))
+
+
+def make_scene(name: str, *, check_memory: bool = True, **params) -> Scene:
+    """Build setup ``name`` with ``params`` overriding its defaults (unknown keys and
+    values not of a key's type raise a one-line ValueError).
+
+    ``check_memory``: before anything is built, a run of the scene is estimated
+    (``estimate``) and refused with a one-line ValueError (the particle count, the
+    estimate, the memory available) when it would not fit in the machine's available
+    memory (``sizing.check_memory``); False builds it regardless."""
+    spec, values = _values(name, params)
+    if check_memory:
+        n, ndim, mhd = spec.size(values)
+        sizing.check_memory(sizing.Size(int(n), int(ndim), bool(mhd)), name)
     return spec.build(values)

@@ -42,7 +42,7 @@ from ..config import Config, default_params
 from ..scene import Scene
 from ..state import make_state
 from .checks import check_kernel
-from .lattice import make_lattice
+from .lattice import cell_counts, make_lattice
 
 DESCRIPTION = ("circularly polarised Alfven wave, exact nonlinear travelling (or standing) wave, "
                "1D or 2D at atan 2 to x (Toth 2000; Gardiner & Stone 2005)")
@@ -122,6 +122,13 @@ def _check(values):
     if not (np.isfinite(amp) and 0 < amp < 1):
         raise ValueError(f"alfven-wave: amplitude={amp}; allowed 0 < amplitude < 1")
     return ndim, nx, amp
+
+
+def size(values: dict):
+    """(particles, ndim, MHD) of the lattice ``build`` makes."""
+    ndim, nx, _ = _check(values)
+    _, _, lo, hi = geometry(ndim)
+    return int(np.prod(cell_counts("cubic", lo, hi, (hi[0] - lo[0]) / nx))), ndim, True
 
 
 def build(values: dict) -> Scene:

@@ -40,7 +40,7 @@ from ..scene import Scene
 from ..state import make_state
 from . import field_potentials
 from .checks import check_kernel
-from .lattice import make_lattice
+from .lattice import cell_counts, make_lattice
 
 DESCRIPTION = "advection of a weak field loop with v = (2, 1) across a periodic box (Gardiner & Stone 2005)"
 T_END = 2.0
@@ -70,11 +70,22 @@ def loop_field(x) -> np.ndarray:
     return B
 
 
-def build(values: dict) -> Scene:
+def _resolution(values: dict) -> int:
     nx = int(values["nx"])
     if nx < 16 or nx % 2:
         raise ValueError(f"current-loop: nx={nx}; need an even nx >= 16 (lattice nx x nx/2, R = 0.3 "
                          "must span a few particles)")
+    return nx
+
+
+def size(values: dict):
+    """(particles, ndim, MHD) of the lattice ``build`` makes."""
+    nx = _resolution(values)
+    return int(np.prod(cell_counts("cubic", LO, HI, (HI[0] - LO[0]) / nx))), 2, True
+
+
+def build(values: dict) -> Scene:
+    nx = _resolution(values)
     check_kernel("current-loop", values["kernel"])
     field_potentials.check_induction("current-loop", values["induction"])
     vz = float(values["vz"])

@@ -18,7 +18,7 @@ from ..box import Box
 from ..config import Config, default_params
 from ..scene import Scene
 from ..state import make_state
-from .lattice import make_lattice
+from .lattice import cell_counts, make_lattice
 
 DEFAULTS = {
     "nx": 50,
@@ -42,11 +42,24 @@ def blob_bx(x):
     return np.where(r < R0, (q ** 8 - 2 * q ** 4 + 1) / np.sqrt(4 * np.pi), 0.0)
 
 
-def build(values: dict) -> Scene:
+LO, HI = (-0.5, -0.5), (1.5, 1.5)
+
+
+def _resolution(values: dict) -> int:
     nx = int(values["nx"])
     if nx < 8:
         raise ValueError(f"divergence-advection: nx={nx}; need at least 8")
-    lo, hi = (-0.5, -0.5), (1.5, 1.5)
+    return nx
+
+
+def size(values: dict):
+    """(particles, ndim, MHD) of the lattice ``build`` makes."""
+    return int(np.prod(cell_counts("cubic", LO, HI, 2.0 / _resolution(values)))), 2, True
+
+
+def build(values: dict) -> Scene:
+    nx = _resolution(values)
+    lo, hi = LO, HI
     lat = make_lattice("cubic", lo, hi, 2.0 / nx)
     n = lat.n
     rho, P, gamma = 1.0, 6.0, 5.0 / 3.0

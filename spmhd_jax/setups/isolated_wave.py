@@ -25,7 +25,7 @@ import numpy as np
 from ..config import Config, default_params
 from ..scene import Scene
 from ..state import make_state
-from .lattice import make_lattice
+from .lattice import cell_counts, make_lattice
 
 DEFAULTS = {
     "ndim": 2,
@@ -61,12 +61,24 @@ def exact_vx(x, t, scene: Scene):
     return out
 
 
-def build(values: dict) -> Scene:
+def _resolution(values: dict):
     ndim, nx = int(values["ndim"]), int(values["nx"])
     if ndim not in (1, 2):
         raise ValueError(f"isolated-wave: ndim={ndim}; must be 1 or 2")
     if nx < 16 or (ndim == 2 and nx % 2):
         raise ValueError(f"isolated-wave: nx={nx}; need an even nx >= 16")
+    return ndim, nx
+
+
+def size(values: dict):
+    """(particles, ndim, MHD) of the lattice ``build`` makes."""
+    ndim, nx = _resolution(values)
+    lo, hi = (X_LO, -1.0)[:ndim], (X_HI, 1.0)[:ndim]
+    return int(np.prod(cell_counts("cubic", lo, hi, (X_HI - X_LO) / nx))), ndim, True
+
+
+def build(values: dict) -> Scene:
+    ndim, nx = _resolution(values)
     beta = float(values["beta"])
     if not beta > 0:
         raise ValueError(f"isolated-wave: beta={beta}; must be > 0")

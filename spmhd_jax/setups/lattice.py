@@ -59,6 +59,7 @@ __all__ = [
     "make_lattice",
     "nominal_spacings",
     "choose_cells",
+    "cell_counts",
     "lattice_points",
 ]
 
@@ -143,6 +144,26 @@ def _even_axes(kind: str, ndim: int) -> tuple[bool, ...]:
     return (False,) + (True,) * (ndim - 1)
 
 
+def cell_counts(kind: str, lo, hi, dx) -> tuple[int, ...]:
+    """The cells per axis of the ``kind`` lattice :func:`make_lattice` builds in
+    ``[lo, hi)`` for the nominal spacing ``dx``, without building it: the lattice has
+    ``prod(cells)`` particles.  The same checks (ValueError) as :func:`make_lattice`."""
+    _check_kind(kind)
+    lo, hi = _as_bounds(lo, hi)
+    ndim = lo.size
+    L = hi - lo
+    if kind == "cubic":
+        dx = _as_spacing(dx, ndim)
+        return tuple(choose_cells(L[k], dx[k]) for k in range(ndim))
+    dx = np.atleast_1d(np.asarray(dx, dtype=np.float64))
+    if dx.size != 1:
+        raise ValueError(f"dx={dx!r}; a close-packed lattice takes one nearest-neighbour distance (a scalar)")
+    _as_spacing(dx, 1)
+    nominal = nominal_spacings("close_packed", float(dx[0]), ndim)
+    even = _even_axes("close_packed", ndim)
+    return tuple(choose_cells(L[k], nominal[k], even=even[k]) for k in range(ndim))
+
+
 def lattice_points(kind: str, lo, spacing, cells, *, require_even: bool = True) -> np.ndarray:
     """Particle positions of a lattice with given origin, spacings and cell counts.
 
@@ -206,25 +227,15 @@ def cubic_lattice(lo, hi, dx):
     spacing : ndarray (ndim,), the realised spacing per axis
     """
     lo, hi = _as_bounds(lo, hi)
-    dx = _as_spacing(dx, lo.size)
-    L = hi - lo
-    cells = [choose_cells(L[k], dx[k]) for k in range(lo.size)]
-    s = L / np.asarray(cells, dtype=np.float64)
+    cells = cell_counts("cubic", lo, hi, dx)
+    s = (hi - lo) / np.asarray(cells, dtype=np.float64)
     return lattice_points("cubic", lo, s, cells), s
 
 
 def _close_packed(lo, hi, dx):
     lo, hi = _as_bounds(lo, hi)
-    ndim = lo.size
-    dx = np.atleast_1d(np.asarray(dx, dtype=np.float64))
-    if dx.size != 1:
-        raise ValueError(f"dx={dx!r}; a close-packed lattice takes one nearest-neighbour distance (a scalar)")
-    _as_spacing(dx, 1)
-    L = hi - lo
-    nominal = nominal_spacings("close_packed", float(dx[0]), ndim)
-    even = _even_axes("close_packed", ndim)
-    cells = [choose_cells(L[k], nominal[k], even=even[k]) for k in range(ndim)]
-    s = L / np.asarray(cells, dtype=np.float64)
+    cells = cell_counts("close_packed", lo, hi, dx)
+    s = (hi - lo) / np.asarray(cells, dtype=np.float64)
     return lattice_points("close_packed", lo, s, cells), s, cells
 
 

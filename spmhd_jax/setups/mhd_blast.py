@@ -26,7 +26,7 @@ from ..config import Config, default_params
 from ..scene import Scene
 from ..state import make_state
 from .checks import check_kernel
-from .lattice import make_lattice
+from .lattice import cell_counts, make_lattice
 
 DESCRIPTION = ("MHD blast wave: an over-pressured disc in a diagonal field, elongated along B "
                "(Gardiner & Stone 2005; Athena)")
@@ -42,11 +42,21 @@ GAMMA, RHO, R_BLAST = 5.0 / 3.0, 1.0, 0.1
 LO, HI = (-0.5, -0.75), (0.5, 0.75)
 
 
-def build(values: dict) -> Scene:
+def _resolution(values: dict) -> int:
     nx = int(values["nx"])
     if nx < 16 or nx % 2:
         raise ValueError(f"mhd-blast: nx={nx}; need an even nx >= 16 (lattice nx x 1.5 nx; the blast "
                          "radius 0.1 must span a few particles)")
+    return nx
+
+
+def size(values: dict):
+    """(particles, ndim, MHD) of the lattice ``build`` makes."""
+    return int(np.prod(cell_counts("cubic", LO, HI, 1.0 / _resolution(values)))), 2, True
+
+
+def build(values: dict) -> Scene:
+    nx = _resolution(values)
     check_kernel("mhd-blast", values["kernel"])
     p_in, p_out, b0 = float(values["p_in"]), float(values["p_out"]), float(values["b0"])
     for key, val in (("p_in", p_in), ("p_out", p_out)):

@@ -25,6 +25,8 @@ conductivity; cleaning; Børve correction with β̂ = ½).
 """
 from __future__ import annotations
 
+from fractions import Fraction
+
 import numpy as np
 
 from ..box import Box
@@ -75,11 +77,25 @@ def initial_velocity(x) -> np.ndarray:
     return v
 
 
-def build(values: dict) -> Scene:
+def _resolution(values: dict) -> int:
     nx = int(values["nx"])
     if nx < 20:
         raise ValueError(f"mhd-rotor: nx={nx}; need at least 20 (the disc r0 = 0.1 must span several "
                          "ambient particles)")
+    return nx
+
+
+def size(values: dict):
+    """(particles, ndim, MHD) of ``build``'s lattices, from their areas: nx² ambient sites
+    less those of the disc, plus ρ_disc/ρ_amb as many in the disc (an estimate: the
+    lattices' cuts at r0 add or remove a few per cent of the disc's sites)."""
+    nx = _resolution(values)
+    extra = Fraction((RHO_DISC / RHO_AMB - 1.0) * np.pi * R0 ** 2)   # exact: any nx, however large
+    return int(nx * nx * (1 + extra)), 2, True
+
+
+def build(values: dict) -> Scene:
+    nx = _resolution(values)
     check_kernel("mhd-rotor", values["kernel"])
     box, x, n_disc = _particles(nx)
     n = x.shape[0]

@@ -27,7 +27,7 @@ from ..config import Config, default_params
 from ..scene import Scene
 from ..state import make_state
 from . import field_potentials
-from .lattice import make_lattice
+from .lattice import cell_counts, make_lattice
 
 DEFAULTS = {
     "ndim": 3,          # 2 for the original 2D problem
@@ -49,7 +49,8 @@ B0 = 1.0 / np.sqrt(4.0 * np.pi)
 GAMMA = 5.0 / 3.0
 
 
-def build(values: dict) -> Scene:
+def _geometry(values: dict):
+    """(kind, lo, hi, dx) of the lattice, the keys checked."""
     ndim, nx, nz = int(values["ndim"]), int(values["nx"]), int(values["nz"])
     if ndim not in (2, 3):
         raise ValueError(f"orszag-tang: ndim={ndim}; must be 2 or 3")
@@ -64,7 +65,18 @@ def build(values: dict) -> Scene:
         raise ValueError(f"orszag-tang: lattice={kind!r}; must be 'cubic' or 'close_packed'")
     dx = 1.0 / nx
     dz = dx if kind == "cubic" else np.sqrt(2.0 / 3.0) * dx
-    lo, hi = (0.0,) * ndim, (1.0, 1.0, nz * dz)[:ndim]
+    return kind, (0.0,) * ndim, (1.0, 1.0, nz * dz)[:ndim], dx
+
+
+def size(values: dict):
+    """(particles, ndim, MHD) of the lattice ``build`` makes."""
+    kind, lo, hi, dx = _geometry(values)
+    return int(np.prod(cell_counts(kind, lo, hi, dx))), len(lo), True
+
+
+def build(values: dict) -> Scene:
+    kind, lo, hi, dx = _geometry(values)
+    ndim = len(lo)
     lat = make_lattice(kind, lo, hi, dx)
     n = lat.n
     x = lat.x

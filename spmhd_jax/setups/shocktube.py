@@ -142,6 +142,8 @@ __all__ = [
     "is_hydrodynamic",
     "front_speeds",
     "ShockTubeIC",
+    "TubeLayout",
+    "tube_layout",
     "shock_tube",
     "preset_shock_tube",
 ]
@@ -604,7 +606,32 @@ def _layers_arg(transverse_layers, ndim: int, even: bool):
     return tuple(out)
 
 
-def shock_tube(
+@dataclass(frozen=True)
+class TubeLayout:
+    """The lattices of a shock tube, without their positions (:func:`tube_layout`):
+    the realised cell spacings and counts of the left and right blocks, the equal
+    particle mass, the box, ``seam_offset`` and ``row_step`` (module docstring).  ``n``
+    is the number of particles :func:`shock_tube` places."""
+
+    lattice: str
+    spacing_left: tuple
+    spacing_right: tuple
+    cells_left: tuple
+    cells_right: tuple
+    mass: float
+    box: Box
+    seam_offset: float
+    L: float
+    L_left: float
+    fixed: bool
+    row_step: int
+
+    @property
+    def n(self) -> int:
+        return int(np.prod(self.cells_left)) + int(np.prod(self.cells_right))
+
+
+def tube_layout(
     left: PrimitiveState,
     right: PrimitiveState,
     gamma: float,
@@ -618,51 +645,9 @@ def shock_tube(
     transverse_layers: int | Sequence[int] | None = None,
     boundary: str = "periodic",
     reservoir: tuple[float, float] = (0.0, 0.0),
-) -> ShockTubeIC:
-    """Build a shock tube with equal-mass particles: periodic and boundary-free, or
-    with fixed-state boundary particles at its ends.
-
-    Parameters
-    ----------
-    left, right : PrimitiveState
-        States for ``x < x_interface`` and ``x >= x_interface``.
-    gamma : float > 1
-        Adiabatic index (``u = P / ((gamma-1) rho)``).
-    ndim : 1, 2 or 3
-    nx : int >= 4
-        Number of left-state cells along x across ``[x_min, x_interface]`` (sites per
-        row for close_packed_x, planes for cubic and close_packed); the spacing is
-        adjusted slightly when ``(x_max - x_min) nx / (x_interface - x_min)`` is not
-        an integer.
-    x_min, x_max : float
-        Region of interest; the box along x is ``[x_interface - L, x_interface + L)``.
-    x_interface : float in (x_min, x_max)
-    lattice : 'close_packed_x' (default), 'cubic' or 'close_packed' (module
-        docstring; in 1D all are the uniform line)
-    hfact : float > 0
-        ``h = hfact (m/rho)^(1/ndim)``.
-    transverse_layers : int or (ndim-1) ints, optional
-        Transverse box width in left-state lattice rows per transverse axis (even
-        along z for 3D close_packed, along y and z for 3D close_packed_x; 2D
-        close_packed_x: even for the finer block).  Default: see the module docstring.
-    boundary : 'periodic' or 'fixed'
-        'periodic': the double tube of the module docstring.  'fixed': the left state
-        fills ``[x_min - reservoir[0], x_interface)`` and the right state
-        ``[x_interface, x_max + reservoir[1])`` in a box open along x; the particles
-        outside ``[x_min, x_max]`` are the boundary particles that hold the far-field
-        states (``Config.boundary_x``, ``spmhd_jax.boundary``).
-    reservoir : (float, float) >= 0
-        Depths of the boundary regions beyond ``x_min`` and ``x_max`` ('fixed' only).
-
-    Returns
-    -------
-    ShockTubeIC
-
-    Raises ValueError naming the parameter, its value and the allowed range for bad
-    input (ndim not in 1..3, nx < 4, x_min >= x_max, interface outside
-    (x_min, x_max), gamma <= 1, unknown lattice, hfact <= 0, bad transverse_layers,
-    a density ratio too large for the resolution).
-    """
+) -> TubeLayout:
+    """The checks and the lattice layout of :func:`shock_tube` (same arguments), without
+    the positions: the particle count of a tube is ``tube_layout(...).n``."""
     # ---------------------------------------------------------------- validation
     if not isinstance(left, PrimitiveState):
         raise TypeError(f"left must be a PrimitiveState; got {type(left).__name__}")
@@ -763,14 +748,88 @@ def shock_tube(
         seam_offset = float(L - n_xR * sR[0])
     cells_R[0] = n_xR
 
-    # ---------------------------------------------------------------- positions
     W = [cells_L[k] * sL[k] for k in range(1, ndim)]
-    lo_t = [-0.5 * w for w in W]
     box = Box(
-        lo=(x_interface - L_left, *lo_t),
+        lo=(x_interface - L_left, *[-0.5 * w for w in W]),
         hi=(x_interface + (n_xR * sR[0] if fixed else L), *[0.5 * w for w in W]),
         periodic=(not fixed,) + (True,) * (ndim - 1),
     )
+    return TubeLayout(lattice=lattice, spacing_left=tuple(float(v) for v in sL),
+                      spacing_right=tuple(float(v) for v in sR), cells_left=tuple(int(c) for c in cells_L),
+                      cells_right=tuple(int(c) for c in cells_R), mass=float(m), box=box,
+                      seam_offset=float(seam_offset), L=float(L), L_left=float(L_left), fixed=fixed,
+                      row_step=int(row_step))
+
+
+def shock_tube(
+    left: PrimitiveState,
+    right: PrimitiveState,
+    gamma: float,
+    ndim: int = 1,
+    nx: int = 100,
+    x_min: float = -0.5,
+    x_max: float = 0.5,
+    x_interface: float = 0.0,
+    lattice: str = "close_packed_x",
+    hfact: float = 1.2,
+    transverse_layers: int | Sequence[int] | None = None,
+    boundary: str = "periodic",
+    reservoir: tuple[float, float] = (0.0, 0.0),
+) -> ShockTubeIC:
+    """Build a shock tube with equal-mass particles: periodic and boundary-free, or
+    with fixed-state boundary particles at its ends.
+
+    Parameters
+    ----------
+    left, right : PrimitiveState
+        States for ``x < x_interface`` and ``x >= x_interface``.
+    gamma : float > 1
+        Adiabatic index (``u = P / ((gamma-1) rho)``).
+    ndim : 1, 2 or 3
+    nx : int >= 4
+        Number of left-state cells along x across ``[x_min, x_interface]`` (sites per
+        row for close_packed_x, planes for cubic and close_packed); the spacing is
+        adjusted slightly when ``(x_max - x_min) nx / (x_interface - x_min)`` is not
+        an integer.
+    x_min, x_max : float
+        Region of interest; the box along x is ``[x_interface - L, x_interface + L)``.
+    x_interface : float in (x_min, x_max)
+    lattice : 'close_packed_x' (default), 'cubic' or 'close_packed' (module
+        docstring; in 1D all are the uniform line)
+    hfact : float > 0
+        ``h = hfact (m/rho)^(1/ndim)``.
+    transverse_layers : int or (ndim-1) ints, optional
+        Transverse box width in left-state lattice rows per transverse axis (even
+        along z for 3D close_packed, along y and z for 3D close_packed_x; 2D
+        close_packed_x: even for the finer block).  Default: see the module docstring.
+    boundary : 'periodic' or 'fixed'
+        'periodic': the double tube of the module docstring.  'fixed': the left state
+        fills ``[x_min - reservoir[0], x_interface)`` and the right state
+        ``[x_interface, x_max + reservoir[1])`` in a box open along x; the particles
+        outside ``[x_min, x_max]`` are the boundary particles that hold the far-field
+        states (``Config.boundary_x``, ``spmhd_jax.boundary``).
+    reservoir : (float, float) >= 0
+        Depths of the boundary regions beyond ``x_min`` and ``x_max`` ('fixed' only).
+
+    Returns
+    -------
+    ShockTubeIC
+
+    Raises ValueError naming the parameter, its value and the allowed range for bad
+    input (ndim not in 1..3, nx < 4, x_min >= x_max, interface outside
+    (x_min, x_max), gamma <= 1, unknown lattice, hfact <= 0, bad transverse_layers,
+    a density ratio too large for the resolution).
+    """
+    # ---------------------------------------------------------------- positions
+    lay = tube_layout(left, right, gamma, ndim=ndim, nx=nx, x_min=x_min, x_max=x_max, x_interface=x_interface,
+                      lattice=lattice, hfact=hfact, transverse_layers=transverse_layers, boundary=boundary,
+                      reservoir=reservoir)
+    ndim, gamma_f, hfact_f = len(lay.cells_left), float(gamma), float(hfact)
+    x_min, x_max, x_interface = float(x_min), float(x_max), float(x_interface)
+    sL, sR = np.asarray(lay.spacing_left), np.asarray(lay.spacing_right)
+    cells_L, cells_R, L, L_left, fixed, m = lay.cells_left, lay.cells_right, lay.L, lay.L_left, lay.fixed, lay.mass
+    n_xL, box, row_step = cells_L[0], lay.box, lay.row_step
+    lo_t = list(box.lo[1:])
     rect_L = 0.75 if row_step == 2 and left.rho < right.rho else None   # the coarser block: last plane a/4
     rect_R = 0.25 if row_step == 2 and right.rho <= left.rho else None  # before / first plane a/4 after x_i
     xL = _block_points(lattice, [x_interface - L_left, *lo_t], sL, cells_L, rect_L)
@@ -810,11 +869,11 @@ def shock_tube(
         x_max=x_max,
         lattice=lattice,
         hfact=hfact_f,
-        spacing_left=tuple(float(s) for s in sL),
-        spacing_right=tuple(float(s) for s in sR),
-        cells_left=tuple(int(c) for c in cells_L),
-        cells_right=tuple(int(c) for c in cells_R),
-        seam_offset=seam_offset,
+        spacing_left=lay.spacing_left,
+        spacing_right=lay.spacing_right,
+        cells_left=cells_L,
+        cells_right=cells_R,
+        seam_offset=lay.seam_offset,
         boundary=boundary,
         row_step=row_step,
     )

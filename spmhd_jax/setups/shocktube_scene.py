@@ -24,7 +24,7 @@ from ..kernels import get_kernel
 from ..scene import Scene
 from ..state import make_state
 from .checks import check_kernel
-from .shocktube import BRIO_WU, PRESETS, PrimitiveState, front_speeds, shock_tube
+from .shocktube import BRIO_WU, PRESETS, PrimitiveState, front_speeds, shock_tube, tube_layout
 
 _STATE_KEYS = ("rho", "P", "vx", "vy", "vz", "Bx", "By", "Bz")
 
@@ -65,7 +65,9 @@ def _float_or_none(key, v):
         raise ValueError(f"shocktube: {key}={v!r} is not a number") from None
 
 
-def build(values: dict) -> Scene:
+def _tube(values: dict) -> dict:
+    """The keys of ``values`` resolved against the preset and checked: the states, γ,
+    t_end, the boundary, and the arguments of ``shock_tube``/``tube_layout`` (``tube``)."""
     preset = values["preset"]
     if preset not in PRESETS:
         raise ValueError(f"shocktube: preset={preset!r}; choose one of {sorted(PRESETS)}")
@@ -85,7 +87,6 @@ def build(values: dict) -> Scene:
     left, right = states
     gamma = _float_or_none("gamma", values["gamma"])
     gamma = gamma0 if gamma is None else gamma
-    is_mhd = bool(np.any(left.B) or np.any(right.B))
     ndim = int(values["ndim"])
     if ndim not in (1, 2, 3):
         raise ValueError(f"shocktube: ndim={ndim}; allowed 1, 2 or 3")
@@ -100,13 +101,31 @@ def build(values: dict) -> Scene:
     if boundary == "auto":   # the double tube is exact only for interfaces at rest
         boundary = "fixed" if (left.vx != 0 or right.vx != 0) else "periodic"
     nx = int(values["nx"])
+    if nx < 4:
+        raise ValueError(f"shocktube: nx={nx}; allowed: integer >= 4")
     reservoir = (0.0, 0.0)
     if boundary == "fixed":
         reservoir = reservoir_depths(left, right, t_end, (x_interface - x_min) / nx, hfact, ndim,
                                      get_kernel(values["kernel"]).radius)
-    ic = shock_tube(left, right, gamma, ndim=ndim, nx=nx, x_min=x_min, x_max=x_max, x_interface=x_interface,
-                    lattice=values["lattice"], hfact=hfact, transverse_layers=layers, boundary=boundary,
-                    reservoir=reservoir)
+    tube = dict(left=left, right=right, gamma=gamma, ndim=ndim, nx=nx, x_min=x_min, x_max=x_max,
+                x_interface=x_interface, lattice=values["lattice"], hfact=hfact, transverse_layers=layers,
+                boundary=boundary, reservoir=reservoir)
+    return dict(left=left, right=right, gamma=gamma, t_end=t_end, boundary=boundary, hfact=hfact, ndim=ndim,
+                x_min=x_min, x_max=x_max, mhd=bool(np.any(left.B) or np.any(right.B)), tube=tube)
+
+
+def size(values: dict):
+    """(particles, ndim, MHD) of the tube ``build`` makes, from ``tube_layout``."""
+    t = _tube(values)
+    return tube_layout(**t["tube"]).n, t["ndim"], t["mhd"]
+
+
+def build(values: dict) -> Scene:
+    t = _tube(values)
+    left, right, gamma, t_end, boundary, hfact = (t[k] for k in ("left", "right", "gamma", "t_end", "boundary",
+                                                               "hfact"))
+    x_min, x_max, is_mhd = t["x_min"], t["x_max"], t["mhd"]
+    ic = shock_tube(**t["tube"])
     config = Config(box=ic.box, kernel=values["kernel"], viscosity=values["viscosity"],
                     boundary_x=(x_min, x_max) if boundary == "fixed" else None,
                     conductivity=bool(values["conductivity"]),
