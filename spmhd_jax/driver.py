@@ -43,6 +43,7 @@ import numpy as np
 from . import devices as particle_mesh
 from . import diagnostics, integrate, io, projection
 from .carry import H_EXCEEDS_BOX, NEIGHBOUR_OVERFLOW, NEIGHBOUR_STALE, OK, Carry, SimulationError, make_status
+from .config import check_params
 from .diagnostics import divb_error
 from .rates import Fluid
 from .scene import Scene
@@ -373,6 +374,38 @@ class _Signals:
         self.saved = {}
 
 
+def _real(value) -> bool:
+    """A real number: a Python, NumPy or JAX scalar of an integer or floating type (not a bool)."""
+    if isinstance(value, (str, bytes, bool, np.bool_)) or np.ndim(value) != 0:
+        return False
+    dtype = getattr(value, "dtype", None)
+    if dtype is None:
+        return isinstance(value, (int, float))
+    return np.issubdtype(dtype, np.integer) or np.issubdtype(dtype, np.floating)
+
+
+def _checked_times(times, t0: float, t_end: float, out_dir, restarted: bool) -> tuple:
+    """``run``'s ``snapshot_times`` as floats, each a finite number in [t0, t_end] ((t0,
+    t_end] for a restart, which writes no snapshot at its start); a one-line ValueError
+    otherwise, or where there are times but no ``out_dir``."""
+    try:
+        times = tuple(times)
+    except TypeError:
+        raise ValueError(f"run: snapshot_times={times!r} must be a sequence of times") from None
+    for t in times:
+        if not _real(t) or not np.isfinite(float(t)):
+            raise ValueError(f"run: snapshot_times holds {t!r}, not a finite number")
+        t = float(t)
+        if t > t_end:
+            raise ValueError(f"run: snapshot_times holds {t!r}, after t_end={t_end!r}")
+        if t < t0 or (restarted and t == t0):
+            raise ValueError(f"run: snapshot_times holds {t!r}, " + ("not after" if restarted else "before")
+                             + f" the start time {t0!r}")
+    if times and out_dir is None:
+        raise ValueError("run: snapshot_times needs an out_dir to write the snapshots to")
+    return tuple(float(t) for t in times)
+
+
 def run(scene: Scene, t_end: float, *, chunk_steps=50, max_steps: int = 1_000_000,
         dt_min: float | None = None, progress: bool = False, snapshot_times=(), out_dir=None,
         on_chunk=None, initial: Carry | None = None, first_snapshot: int = 0, project_every: int = 0,
@@ -384,7 +417,8 @@ def run(scene: Scene, t_end: float, *, chunk_steps=50, max_steps: int = 1_000_00
     Between chunks: neighbour-list overflow is fixed by reallocating and continuing
     from the last good state; any other failed check raises ``SimulationError``
     (the last good state is written to ``out_dir`` if given); snapshots are written
-    at ``snapshot_times`` (reached exactly); ``on_chunk(carry)`` is called; a tqdm
+    at ``snapshot_times`` (reached exactly; each in [start, t_end], a restart's after its
+    start, and only with an ``out_dir``); ``on_chunk(carry)`` is called; a tqdm
     progress bar shows time, step, Δt and particles per second if ``progress``.
     ``initial``: a Carry at ``scene.state`` to continue from instead of ``prepare(scene)``
     (see ``restart``); then no snapshot is written at the start, and the intermediate ones
@@ -413,18 +447,35 @@ def run(scene: Scene, t_end: float, *, chunk_steps=50, max_steps: int = 1_000_00
     ``out_dir`` and ``checkpoint_dir`` must be writable and have room for the planned
     snapshots (``snapshot_nbytes`` each), else a ValueError before anything is compiled;
     a write that fails during the run raises ``SnapshotWriteError``.
+    ``scene.params`` are checked against their declared ranges first
+    (``config.check_params``: a one-line ValueError naming the parameter).
     ``devices`` = D: the run is decomposed over a particle mesh of the first D of
     ``jax.devices()`` (``spmhd_jax.devices``; the same bits as on one device; the returned
     carry's arrays then live on those devices); None: ``devices.choose`` (every device
     down to ``devices.MIN_PARTICLES_PER_DEVICE`` particles each).
     """
-    if not np.isfinite(t_end) or t_end <= float(scene.state.time):
-        raise ValueError(f"run: t_end={t_end!r} must be finite and after the start time {float(scene.state.time)}")
+    try:
+        check_params(scene.params)
+    except ValueError as err:   # a Params changed after it was built (eqx.tree_at, a hand-made one)
+        raise ValueError(f"run: {err}") from None
+    t0 = float(scene.state.time)
+    if not _real(t_end) or not np.isfinite(float(t_end)) or float(t_end) <= t0:
+        raise ValueError(f"run: t_end={t_end!r} must be a finite number after the start time {t0}")
+    t_end = float(t_end)
+    snapshot_times = _checked_times(snapshot_times, t0, t_end, out_dir, restarted=initial is not None)
+    if isinstance(max_steps, bool) or not isinstance(max_steps, (int, np.integer)) or max_steps < 1:
+        raise ValueError(f"run: max_steps={max_steps!r} must be a positive int")
+    if dt_min is not None and (not _real(dt_min) or not np.isfinite(float(dt_min)) or float(dt_min) < 0):
+        raise ValueError(f"run: dt_min={dt_min!r} must be a finite number >= 0 or None")
     if not callable(chunk_steps) and (isinstance(chunk_steps, bool) or not isinstance(chunk_steps, int)
                                       or chunk_steps < 1):
         raise ValueError(f"run: chunk_steps={chunk_steps!r} must be a positive int")
     if isinstance(project_every, bool) or not isinstance(project_every, int) or project_every < 0:
         raise ValueError(f"run: project_every={project_every!r} must be an int >= 0 (0: no projection)")
+    if on_chunk is not None and not callable(on_chunk):
+        raise ValueError(f"run: on_chunk={on_chunk!r} must be a function of the carry or None")
+    if isinstance(first_snapshot, bool) or not isinstance(first_snapshot, (int, np.integer)) or first_snapshot < 0:
+        raise ValueError(f"run: first_snapshot={first_snapshot!r} must be an int >= 0")
     hooks = tuple(hooks)
     for hook in hooks:
         if not isinstance(hook, Hook):

@@ -22,19 +22,3 @@ def test_run_writes_snapshots_picture_and_table(tmp_path, capsys):
     assert (out / "snap_final.npz").exists() and (out / "snap_00001.npz").exists()
     table = json.loads((out / "shocktube_sod.json").read_text())
     assert table["time"] == 0.05 and table["L1"]["rho"] < 0.05
-
-
-def test_run_bad_parameter_exits_with_message(tmp_path, capsys):
-    rc = cli.main(["run", "shocktube", "--set", "gamma=0.5", "--out", str(tmp_path)])
-    assert rc == 2
-    assert "gamma" in capsys.readouterr().err
-
-
-def test_run_shocktube_refused_when_far_interface_reaches_window(tmp_path, capsys):
-    """Ryu & Jones 1A at its t_end 0.08 in the periodic double tube: one line, exit 2."""
-    rc = cli.main(["run", "shocktube", "--set", "preset=rj-1a", "--set", "boundary=periodic", "--out", str(tmp_path)])
-    err = capsys.readouterr().err
-    assert rc == 2 and err.count("\n") == 1 and "far (periodic) interface" in err and "t_end = 0.08" in err
-    # --t-end is the time the tube is checked for
-    rc = cli.main(["run", "shocktube", "--set", "preset=sod", "--t-end", "0.3", "--out", str(tmp_path)])
-    assert rc == 2 and "t_end = 0.3" in capsys.readouterr().err

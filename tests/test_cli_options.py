@@ -1,5 +1,6 @@
 """The command line's options: version, precision, snapshot times, diagnostics, timings,
-restart, output names and permissions, plot, and its one-line failures."""
+restart, output names and permissions, plot (its one-line failures are in
+test_bad_input.py)."""
 import stat
 
 import numpy as np
@@ -112,42 +113,6 @@ def test_plot_profile_1d_and_map_2d(tmp_path, capsys):
     assert err.count("\n") == 1 and "nonsense" in err
 
 
-# without viscosity and conductivity at C_cour = 1 a strong tube goes negative in u
-UNSTABLE = ["--set", "C_cour=1.0", "--set", "viscosity=none", "--set", "alpha_u=0", "--set", "left.P=1000",
-            "--set", "right.P=0.001", "--t-end", "0.01"]
-
-
-@pytest.mark.parametrize("args, code, words", [
-    (["--t-end", "-1"], 2, "--t-end"),
-    (["--t-end", "0"], 2, "--t-end"),
-    (["--t-end", "nan"], 2, "--t-end"),
-    (["--t-end", "abc"], 2, "--t-end"),
-    (["--snapshots", "-3"], 2, "--snapshots"),
-    (["--snapshot-every", "-0.1"], 2, "--snapshot-every"),
-    (["--snapshot-every", "inf"], 2, "--snapshot-every"),
-    (["--snapshots", "2", "--snapshot-every", "0.1"], 2, "one of them"),
-    (["--diagnostics-every", "0"], 2, "--diagnostics-every"),
-    (["--set", "gamma=abc"], 2, "gamma"),
-    (["--set", "gamma"], 2, "key=value"),
-    (["--out", "FILE"], 2, "is a file"),
-    (["--out", "/proc/x"], 2, "/proc/x"),
-    (["--dtype", "float16"], 2, "float16"),
-    (UNSTABLE, 1, "negative internal energy"),
-])
-def test_failures_are_one_line(tmp_path, capsys, args, code, words):
-    (tmp_path / "FILE").write_text("")
-    args = [str(tmp_path / a) if a == "FILE" else a for a in args]
-    if "--out" not in args:
-        args += ["--out", str(tmp_path / "out")]
-    assert cli.main([*TUBE, *args]) == code
-    err = capsys.readouterr().err
-    assert err.count("\n") == 1 and err.startswith("spmhd: ") and words in err, err
-    if code == 1:
-        last_good = tmp_path / "out" / "snap_last_good.npz"
-        assert str(last_good) in err and "step" in err and "particle" in err
-        assert stat.S_IMODE(last_good.stat().st_mode) == 0o644
-
-
 def test_snapshot_options_refused_before_compiling(tmp_path, monkeypatch):
     def no_compile(scene):
         raise AssertionError("compiled before the options were checked")
@@ -171,10 +136,3 @@ def test_checkpoint_every_writes_a_restart_checkpoint(tmp_path):
     assert rc == 0
     snap = io.load_snapshot(tmp_path / "checkpoint.npz")
     assert snap["time"] == pytest.approx(0.02) and "dt" in snap
-
-
-def test_divb_limit_stops_the_run(tmp_path, capsys):
-    rc = cli.main(["run", "orszag-tang", "--set", "ndim=2", "--set", "nx=16", "--t-end", "0.02",
-                   "--divb-limit", "1e-12", "--out", str(tmp_path)])
-    err = capsys.readouterr().err
-    assert rc == 1 and err.count("\n") == 1 and "divb_limit" in err
