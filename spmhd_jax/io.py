@@ -17,8 +17,10 @@ into a Carry, so a run continued from a snapshot is bit-for-bit the run that wro
 Files are written to a temporary file in the same folder, fsynced, then renamed over
 the target (``os.replace``) and the folder fsynced, so a crash never leaves a
 half-written snapshot under the final name and never damages the previous one.
-``load_snapshot`` checks the format version, that every field is present, its shape and
-that it is finite, and raises ``ValueError`` naming the field.
+``load_snapshot`` checks the archive (the CRC-32 of every member, so a damaged byte or a
+truncation is never loaded as data), the format version, that every field is present
+and no unknown one, its type, its shape and that it is finite, and raises a one-line
+``ValueError`` naming the field.
 """
 from __future__ import annotations
 
@@ -26,6 +28,7 @@ import dataclasses
 import json
 import os
 import tempfile
+import zipfile
 from pathlib import Path
 
 import jax
@@ -153,39 +156,83 @@ def _expected_shape(key, n, d):
     return None  # another per-particle field of Fluid or Rates: (N,) or (N, k)
 
 
+KNOWN_FIELDS = ARRAYS + ("time", "version", "meta") + OPTIONAL_ARRAYS + RESTART_ARRAYS + RESTART_FIELDS
+
+
+def _one_line(err) -> str:
+    text = str(err).strip()
+    return text.splitlines()[0] if text else type(err).__name__
+
+
+def _check_archive(path) -> None:
+    """The .npz file's zip structure and the CRC-32 of every member (``zipfile.testzip``
+    reads them all): a damaged byte anywhere in the data, a truncation or a damaged
+    directory raises a one-line ValueError naming the member where it is known."""
+    try:
+        with zipfile.ZipFile(path) as archive:
+            bad = archive.testzip()
+    except Exception as err:   # BadZipFile, EOFError, an unsupported method or flag, ...
+        raise ValueError(f"snapshot {path}: not a readable .npz file ({_one_line(err)})") from None
+    if bad is not None:
+        raise ValueError(f"snapshot {path}: field {bad.removesuffix('.npy')!r} is damaged (its CRC-32 does not "
+                         "match the data)")
+
+
 def load_snapshot(path) -> dict:
-    """Read and validate a snapshot: the format version, every field of ``ARRAYS`` (and
-    of ``RESTART_ARRAYS`` where any is present) with its shape (N from ``m``, d from
-    ``x``) and finite values; a failure raises ``ValueError`` naming the field.
+    """Read and validate a snapshot: the archive's CRC-32s, no field outside
+    ``KNOWN_FIELDS``, the format version, every field of ``ARRAYS`` (and of
+    ``RESTART_ARRAYS`` where any is present) with numbers of its shape (N from ``m``, d
+    from ``x``), finite, and ``meta`` a JSON object; a failure raises a one-line
+    ``ValueError`` naming the field (``FileNotFoundError`` where there is no file).
 
     Returns a dict of numpy arrays plus ``time`` (float) and ``meta`` (dict).
     """
     path = Path(path)
     if not path.exists():
         raise FileNotFoundError(f"snapshot {path} does not exist")
+    if path.is_dir():
+        raise ValueError(f"snapshot {path}: is a folder, not a snapshot file")
+    _check_archive(path)
     try:
         data = np.load(path, allow_pickle=False)
     except Exception as err:  # truncated or not an npz file at all
-        raise ValueError(f"snapshot {path}: not a readable .npz file ({err})") from None
+        raise ValueError(f"snapshot {path}: not a readable .npz file ({_one_line(err)})") from None
     with data:
+        unknown = sorted(set(data.files) - set(KNOWN_FIELDS))
+        if unknown:
+            raise ValueError(f"snapshot {path}: unexpected field(s) {unknown} (a damaged file, or not a "
+                             "spmhd-jax snapshot)")
         if "version" not in data.files:
             raise ValueError(f"snapshot {path}: missing field version (written before format "
                              f"{FORMAT_VERSION}, or not a spmhd-jax snapshot)")
-        version = data["version"]
-        if version.shape != () or int(version) not in READABLE_VERSIONS:
-            raise ValueError(f"snapshot {path}: field version is {version.tolist()!r}; this code reads "
-                             f"formats {READABLE_VERSIONS}")
         restart = any(k in data.files for k in RESTART_ARRAYS)
         want = ARRAYS + ("time", "meta") + (RESTART_ARRAYS if restart else ())
         missing = [k for k in want if k not in data.files]
-        if missing:
-            raise ValueError(f"snapshot {path}: missing field(s) {missing}")
         want = want + tuple(k for k in OPTIONAL_ARRAYS + (RESTART_FIELDS if restart else ()) if k in data.files)
-        out = {k: np.array(data[k]) for k in want}
+        out = {}
+        for k in ("version",) + tuple(k for k in want if k in data.files):
+            try:
+                out[k] = np.array(data[k])
+            except Exception as err:   # a damaged .npy header or data
+                raise ValueError(f"snapshot {path}: field {k} cannot be read ({_one_line(err)})") from None
+    version = out.pop("version")
+    if version.shape != () or not np.issubdtype(version.dtype, np.integer) or int(version) not in READABLE_VERSIONS:
+        raise ValueError(f"snapshot {path}: field version is {version.tolist()!r}; this code reads "
+                         f"formats {READABLE_VERSIONS}")
+    if missing:
+        raise ValueError(f"snapshot {path}: missing field(s) {missing}")
+    meta = out["meta"]
     try:
-        out["meta"] = json.loads(str(out["meta"]))
-    except json.JSONDecodeError as err:
-        raise ValueError(f"snapshot {path}: field meta is not valid JSON ({err})") from None
+        if meta.shape != () or meta.dtype.kind != "U":
+            raise ValueError(f"a {meta.dtype} array of shape {meta.shape}, not a string")
+        out["meta"] = json.loads(str(meta))
+        if not isinstance(out["meta"], dict):
+            raise ValueError(f"a JSON {type(out['meta']).__name__}, not an object")
+    except ValueError as err:   # json.JSONDecodeError is a ValueError
+        raise ValueError(f"snapshot {path}: field meta is not valid JSON ({_one_line(err)})") from None
+    for k in want:
+        if k != "meta" and out[k].dtype.kind not in "fiu":
+            raise ValueError(f"snapshot {path}: field {k} holds {out[k].dtype} values, not numbers")
     if out["x"].ndim != 2 or not 1 <= out["x"].shape[1] <= 3:
         raise ValueError(f"snapshot {path}: field x has shape {out['x'].shape}, expected (N, d) with d in 1..3")
     if out["m"].ndim != 1:
