@@ -2,6 +2,7 @@
 full or unwritable disks, the ∇·B divergence guard."""
 import errno
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -176,3 +177,139 @@ def test_sigint_writes_an_interrupted_snapshot_and_a_second_signal_is_left_to_th
     err = info.value
     assert err.signum == signal.SIGINT and err.path == str(tmp_path / "snap_interrupted.npz")
     assert io.load_snapshot(err.path)["time"] == float(err.carry.state.time) < 0.05
+
+
+def _cli_env(**extra):
+    """The environment of a CLI subprocess: this checkout on the path, and the test
+    session's persistent compilation cache (the same XLA flags: its programs load)."""
+    env = dict(os.environ, PYTHONPATH=str(Path(driver.__file__).parents[1]), **extra)
+    cache = jax.config.jax_compilation_cache_dir
+    if cache:
+        env.update(JAX_COMPILATION_CACHE_DIR=str(cache), JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0.2",
+                   JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES="0")
+    return env
+
+
+# the 2D Orszag-Tang vortex at 32² to t = 1: about 300 steps, a few seconds of run
+KILLED_RUN = ["run", "orszag-tang", "--set", "ndim=2", "--set", "nx=32", "--t-end", "1.0", "--devices", "1"]
+
+
+def _arrays(path):
+    with np.load(path) as data:
+        return {k: np.array(data[k]) for k in data.files if k != "meta"}
+
+
+def _killed_and_restarted(tmp_path, reference, rng):
+    """One trial: the run in a subprocess with a checkpoint every 1.2 s, SIGKILLed at a
+    random moment up to 1 s after its first checkpoint exists, then ``spmhd restart
+    DIR``; its final snapshot must be the uninterrupted run's, bit for bit."""
+    from spmhd_jax import cli
+
+    out = tmp_path / f"killed_{rng.random():.6f}"
+    child = subprocess.Popen([sys.executable, "-m", "spmhd_jax.cli", *KILLED_RUN, "--checkpoint-every", "0.02",
+                              "--out", str(out)], env=_cli_env(), stdout=subprocess.DEVNULL,
+                             stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 180
+        while not (out / "checkpoint.npz").exists():
+            assert child.poll() is None, child.stderr.read()
+            assert time.monotonic() < deadline, "no checkpoint within 180 s"
+            time.sleep(0.01)
+        time.sleep(rng.uniform(0.0, 1.0))
+        assert child.poll() is None, "the run ended before it was killed"
+        child.send_signal(signal.SIGKILL)
+        child.wait(timeout=60)
+    finally:
+        if child.poll() is None:
+            child.kill()
+    assert child.returncode == -signal.SIGKILL
+    start = io.load_snapshot(driver.newest_restart(out))
+    assert 0.0 < start["time"] < 1.0 and not (out / "snap_final.npz").exists()
+    assert cli.main(["restart", str(out), "--t-end", "1.0"]) == 0
+    final = _arrays(out / "snap_final.npz")
+    assert final.keys() == reference.keys()
+    assert [k for k in final if not np.array_equal(final[k], reference[k])] == []
+    return start["time"]
+
+
+@pytest.fixture(scope="module")
+def uninterrupted(tmp_path_factory):
+    from spmhd_jax import cli
+
+    out = tmp_path_factory.mktemp("uninterrupted")
+    assert cli.main([*KILLED_RUN, "--out", str(out)]) == 0
+    return _arrays(out / "snap_final.npz")
+
+
+def test_sigkill_after_a_checkpoint_restarts_from_the_folder_bit_for_bit(tmp_path, uninterrupted):
+    import random
+
+    _killed_and_restarted(tmp_path, uninterrupted, random.Random())
+
+
+@pytest.mark.slow
+def test_sigkill_at_three_random_moments(tmp_path, uninterrupted):
+    import random
+
+    rng = random.Random()
+    times = [_killed_and_restarted(tmp_path, uninterrupted, rng) for _ in range(3)]
+    assert all(0.0 < t < 1.0 for t in times)
+
+
+@pytest.fixture
+def small_disk(tmp_path):
+    """A 4 MiB tmpfs mounted at a folder of ``tmp_path`` where this process may mount one
+    (as root), else None."""
+    disk = tmp_path / "disk"
+    disk.mkdir()
+    mounted = False
+    if hasattr(os, "geteuid") and os.geteuid() == 0 and shutil.which("mount"):
+        mounted = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=4m", "tmpfs", str(disk)],
+                                 capture_output=True).returncode == 0
+    yield disk if mounted else None
+    if mounted:
+        subprocess.run(["umount", str(disk)], check=True)
+
+
+def _fill(disk):
+    """Write a file into ``disk`` until its file system has no room left."""
+    fd = os.open(disk / "filler", os.O_WRONLY | os.O_CREAT | os.O_APPEND)
+    try:
+        for block in (2**20, 2**12, 2**9):
+            try:
+                while os.write(fd, b"\0" * block):
+                    pass
+            except OSError as err:
+                assert err.errno == errno.ENOSPC
+    finally:
+        os.close(fd)
+    assert shutil.disk_usage(disk).free < 2**12
+
+
+def test_a_full_disk_ends_the_cli_run_in_one_line_with_the_snapshot_before(tmp_path, small_disk, monkeypatch,
+                                                                           capsys):
+    """On a 4 MiB tmpfs that fills up after the first snapshot (a real ENOSPC; where no
+    tmpfs can be mounted, io's writer fails the second snapshot with ENOSPC after
+    writing half of it): exit 1, one line naming the snapshot and the cause; the first
+    snapshot loads; nothing half-written has a final name, no temporary file is left."""
+    from spmhd_jax import cli
+
+    if small_disk is not None:
+        out = small_disk / "run"
+        real = io.write_snapshot
+
+        def write_then_fill(path, *args, **kwargs):
+            written = real(path, *args, **kwargs)
+            _fill(small_disk)
+            return written
+
+        monkeypatch.setattr(io, "write_snapshot", write_then_fill)
+    else:
+        out = tmp_path / "run"
+        _failing_after(monkeypatch, 1)
+    rc = cli.main(["run", "shocktube", "--set", "nx=32", "--t-end", "0.05", "--snapshots", "2", "--out", str(out)])
+    err = capsys.readouterr().err
+    assert rc == 1 and err.count("\n") == 1 and err.startswith("spmhd: "), err
+    assert "snap_00001.npz failed (No space left on device)" in err
+    assert sorted(p.name for p in out.iterdir()) == ["snap_00000.npz"]
+    assert io.load_snapshot(out / "snap_00000.npz")["time"] == 0.0
