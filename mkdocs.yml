@@ -18,6 +18,7 @@ nav:
       - Gradients: gradients.md
       - Ensembles: ensembles.md
       - Cores, GPUs and machines: devices.md
+      - Runs that survive faults: faults.md
       - File formats: formats.md
   - Method:
       - The discrete equations: equations.md
