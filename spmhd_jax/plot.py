@@ -14,7 +14,7 @@ import numpy as np  # noqa: E402
 
 from .kernels import get_kernel  # noqa: E402
 
-LABELS = {"rho": r"$\rho$", "vx": r"$v_x$", "vy": r"$v_y$", "P": r"$P$", "u": r"$u$",
+LABELS = {"rho": r"$\rho$", "vx": r"$v_x$", "vy": r"$v_y$", "vz": r"$v_z$", "P": r"$P$", "u": r"$u$",
           "By": r"$B_y$", "Bz": r"$B_z$", "h": r"$h$", "alpha": r"$\alpha$"}
 
 

@@ -96,11 +96,13 @@ def test_shipped_reference_matches_its_registry_entry():
 
 
 def test_reference_is_picked_by_gamma_states_and_time():
-    """γ = 5/3 at t = 0.1 finds the Athena++ file; γ = 2, another time or other states
-    find none and say why in one line."""
+    """γ = 5/3 at t = 0.1 finds the Athena++ file, γ = 2 its own; γ = 1.4, another time or
+    other states find none and say why in one line."""
     scene = setups.make_scene("shocktube", preset="brio-wu", nx=8)
     assert shocktube_scene.find_reference(scene, 0.1) == (REFERENCE, None)
-    for other, t in ((setups.make_scene("shocktube", preset="brio-wu", nx=8, gamma=2.0), 0.1),
+    gamma2 = setups.make_scene("shocktube", preset="brio-wu", nx=8, gamma=2.0)
+    assert shocktube_scene.find_reference(gamma2, 0.1) == ("brio_wu_gamma2_t0.1.npz", None)
+    for other, t in ((setups.make_scene("shocktube", preset="brio-wu", nx=8, gamma=1.4), 0.1),
                      (scene, 0.05),
                      (setups.make_scene("shocktube", preset="brio-wu", nx=8, **{"right.P": 0.2}), 0.1)):
         name, reason = shocktube_scene.find_reference(other, t)
@@ -109,13 +111,13 @@ def test_reference_is_picked_by_gamma_states_and_time():
 
 
 def test_cli_says_when_no_reference_matches(tmp_path, capsys):
-    """Brio-Wu with γ = 2: a one-line warning, and the JSON table names the reason."""
+    """Brio-Wu with γ = 1.4: a one-line warning, and the JSON table names the reason."""
     import json
 
     from spmhd_jax import cli
 
-    with pytest.warns(UserWarning, match=r"no reference solution for this MHD tube \(gamma=2"):
-        rc = cli.main(["run", "shocktube", "--set", "preset=brio-wu", "--set", "gamma=2", "--set", "nx=16",
+    with pytest.warns(UserWarning, match=r"no reference solution for this MHD tube \(gamma=1.4"):
+        rc = cli.main(["run", "shocktube", "--set", "preset=brio-wu", "--set", "gamma=1.4", "--set", "nx=16",
                        "--t-end", "0.1", "--out", str(tmp_path)])
     assert rc == 0
     table = json.loads((tmp_path / "shocktube_brio-wu.json").read_text())   # named by setup and preset

@@ -54,8 +54,8 @@ SETUPS = {
     "shocktube": SetupSpec(
         name="shocktube",
         description="Riemann problem in a periodic tube (1D/2D/3D); presets (each with its t_end): 'sod', "
-                    "'brio-wu' (gamma 5/3, compared with the Athena++ reference in spmhd_jax/data), "
-                    "'brio-wu-gamma2', 'rj-1a' ... 'rj-5a' (Ryu & Jones 1995), 'toro-1' ... 'toro-5' "
+                    "'brio-wu' (gamma 5/3), 'brio-wu-gamma2', 'rj-1a' ... 'rj-5a' (Ryu & Jones 1995; "
+                    "each MHD one compared with its Athena++ reference in spmhd_jax/data), 'toro-1' ... 'toro-5' "
                     "(Toro 2009, exact Riemann solution); refuses a t_end at which the far interface's "
                     "waves reach [x_min, x_max]",
         defaults=shocktube_scene.DEFAULTS,

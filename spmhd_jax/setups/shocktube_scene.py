@@ -209,10 +209,20 @@ def check_signals(scene: Scene, t_end: float) -> dict:
     return {"t_far": float(t), "t_main": float(tm)}
 
 
-#: Reference solutions shipped in ``spmhd_jax/data`` (see its README.md): file name ->
-#: the initial states, adiabatic index, interface position and time it solves.
+def _preset_reference(preset: str) -> dict:
+    p = PRESETS[preset]
+    return dict(left=p.left, right=p.right, gamma=p.gamma, x_interface=0.0, time=p.t_end)
+
+
+#: Reference solutions shipped in ``spmhd_jax/data`` (see its README.md; Athena++, HLLD,
+#: 10000 cells on [-0.5, 0.5]): file name -> the initial states, adiabatic index,
+#: interface position and time it solves.  ``brio_wu_gamma2_t0.1.npz`` is also the
+#: reference of ``rj-5a`` (the same problem).
 REFERENCES = {
     "brio_wu_gamma53_t0.1.npz": dict(left=BRIO_WU[0], right=BRIO_WU[1], gamma=5.0 / 3.0, x_interface=0.0, time=0.1),
+    "brio_wu_gamma2_t0.1.npz": _preset_reference("brio-wu-gamma2"),
+    **{f"{name.replace('-', '_')}_t{PRESETS[name].t_end:g}.npz": _preset_reference(name)
+       for name in ("rj-1a", "rj-1b", "rj-2a", "rj-2b", "rj-3a", "rj-4a", "rj-4b", "rj-4c", "rj-4d")},
 }
 _REFERENCE_FIELDS = ("rho", "P", "vx", "vy", "vz", "By", "Bz")
 
@@ -268,8 +278,10 @@ def exact_solution(scene: Scene, t: float, x=None):
 
 def l1_errors(result, scene: Scene, window=None) -> dict:
     """Mean |q - q_exact| over particles in ``window`` (default: the region of interest;
-    Brio-Wu: -0.4 < x < 0.4 as the reference README prescribes); empty for an MHD tube
-    with no matching reference (:func:`find_reference` says why)."""
+    MHD: -0.4 < x < 0.4 as the reference README prescribes); empty for an MHD tube
+    with no matching reference (:func:`find_reference` says why).  Keys: ρ, v_x, P, u
+    (hydrodynamics); ρ, v_x, v_y, B_y, and v_z, B_z where the reference's are not zero
+    (MHD)."""
     from ..diagnostics import l1_error
     from ..plot import particle_fields
 
@@ -280,12 +292,16 @@ def l1_errors(result, scene: Scene, window=None) -> dict:
     ex = exact_solution(scene, f["time"])
     if ex is None:
         return {}
-    keys = ("rho", "vx", "vy", "By") if scene.config.mhd else ("rho", "vx", "P", "u")
+    if scene.config.mhd:
+        keys = ("rho", "vx", "vy", "By") + tuple(k for k in ("vz", "Bz") if np.any(ex[k] != 0))
+    else:
+        keys = ("rho", "vx", "P", "u")
     return {k: l1_error(f["x"], f[k], ex["x"], ex[k], window) for k in keys}
 
 
 def figure(result, scene: Scene, path) -> dict:
-    """The picture, and a table with the L1 errors and ``reference``: the comparison
+    """The picture (ρ, v_x, P, u; MHD: ρ, v_x, v_y, B_y, P, u, and v_z, B_z where the
+    reference's are not zero), and a table with the L1 errors and ``reference``: the comparison
     solution used (``exact Riemann solution``, a shipped file) or, when an MHD tube has
     none, a one-line reason (also issued as a warning) and an empty ``L1``."""
     from ..plot import shock_tube_figure
@@ -299,8 +315,11 @@ def figure(result, scene: Scene, path) -> dict:
         reference = name or f"none: {reason}"
     else:
         reference = "exact Riemann solution (spmhd_jax.riemann)"
+    exact = exact_solution(scene, t)
     fields = ("rho", "vx", "vy", "By", "P", "u") if scene.config.mhd else ("rho", "vx", "P", "u")
-    shock_tube_figure(result, exact_solution(scene, t), fields=fields, window=(m["x_min"], m["x_max"]),
+    if scene.config.mhd and exact is not None and (np.any(exact["vz"] != 0) or np.any(exact["Bz"] != 0)):
+        fields = fields + ("vz", "Bz")   # the tubes whose field rotates out of the x-y plane
+    shock_tube_figure(result, exact, fields=fields, window=(m["x_min"], m["x_max"]),
                       path=path, title=f"shock tube ({m['values']['preset']}), {scene.config.ndim}D, "
                                        f"N = {scene.state.n}, t = {t:.3g}")
     return {"time": t, "n_particles": scene.state.n, "reference": reference, "L1": l1_errors(result, scene)}
