@@ -1,11 +1,11 @@
-"""Smoke runs of the cost and precision benchmark scripts at the smallest sizes their
+"""Smoke runs of the cost, precision and MHD-suite benchmark scripts at the smallest sizes their
 scenes allow: they run through, print their table and write JSON whose figures are
 consistent (the figures themselves are measured, never asserted)."""
 import json
 
 import pytest
 
-from benchmarks import cost, precision
+from benchmarks import cost, mhd_suite, precision
 
 
 @pytest.fixture
@@ -41,3 +41,15 @@ def test_cost_benchmark_row(results, capsys):
     assert row["capacity"] >= row["mean_neighbours"] >= row["mean_prefix"] > 0
     assert row["compile_cold_s"] > 0 and row["compile_cached_s"] is None
     assert row["peak_rss_kb_per_particle"] > 0
+
+
+def test_mhd_suite_benchmark_rows(results, capsys):
+    assert mhd_suite.main(["--presets", "rj-4d", "--nx", "16", "32"]) == 0
+    assert "rj-4d" in capsys.readouterr().out
+    rows = json.loads((results / "mhd_suite.json").read_text())["rows"]
+    assert [r["nx"] for r in rows] == [16, 32] and {r["reference"] for r in rows} == {"rj_4d_t0.16.npz"}
+    assert set(rows[0]["L1"]) == {"rho", "vx", "vy", "By", "vz", "Bz"} and all(v > 0 for v in rows[0]["L1"].values())
+    assert "order" not in rows[0] and set(rows[1]["order"]) == set(rows[1]["L1"])
+    # one preset per shipped reference: rj-5a is the brio-wu-gamma2 problem
+    assert mhd_suite.suite_presets() == ["brio-wu", "brio-wu-gamma2", "rj-1a", "rj-1b", "rj-2a", "rj-2b", "rj-3a",
+                                         "rj-4a", "rj-4b", "rj-4c", "rj-4d"]
