@@ -258,7 +258,8 @@ def find_reference(scene: Scene, t: float):
 def exact_solution(scene: Scene, t: float, x=None):
     """The comparison solution at time ``t`` on ``x`` (default: a fine grid): the exact
     hydrodynamic Riemann solution, or for an MHD tube the shipped reference whose states,
-    γ, interface and time match (:func:`find_reference`); None if there is none."""
+    γ, interface and time match (:func:`find_reference`), with u = P/((γ - 1)ρ); None if
+    there is none."""
     m = scene.meta
     if scene.config.mhd:
         name, _ = find_reference(scene, t)
@@ -266,7 +267,8 @@ def exact_solution(scene: Scene, t: float, x=None):
             return None
         ref = load_reference(name)
         xs = ref["x"] if x is None else np.asarray(x)
-        return {k: np.interp(xs, ref["x"], ref[k]) for k in _REFERENCE_FIELDS} | {"x": xs}
+        out = {k: np.interp(xs, ref["x"], ref[k]) for k in _REFERENCE_FIELDS}
+        return out | {"x": xs, "u": out["P"] / ((m["gamma"] - 1.0) * out["rho"])}
     from ..riemann import exact_riemann
 
     if x is None:
