@@ -486,13 +486,15 @@ def _chunks(scene, carry, targets, chain, history, snapshots, checkpoints, signa
     for hook in chain:
         hook.init(carry, scene)
 
-    programs = {}   # per row capacity K (a reallocation may change it)
+    # per neighbour-list structure: a reallocation may change the row capacity K and the
+    # static parts of the backend's state (jax-md's cutoff)
+    programs = {}
     retries = 0
     for target in targets:
         while float(carry.state.time) < target:
             if donate:
                 carry = integrate.distinct_buffers(carry)
-            K = carry.nl.capacity
+            K = (carry.nl.capacity, jax.tree.structure(carry.nl))
             if K not in programs:
                 programs[K] = integrate.compiled_chunk(chunk, carry, scene.params, target, dt_min, scene.config,
                                                        chunk_steps)

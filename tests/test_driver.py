@@ -182,6 +182,21 @@ def test_jaxmd_backend_gives_the_native_result():
     np.testing.assert_allclose(np.asarray(b.state.u), np.asarray(a.state.u), rtol=1e-11)
 
 
+@pytest.mark.slow
+def test_jaxmd_run_continues_after_a_reallocation_with_a_new_cutoff():
+    """h grows past the jax-md list's global cutoff within the first chunks (a 2D box
+    with random velocities, 5-step chunks): the reallocated list has another cutoff, a
+    static part of the carry, and the run compiles a chunk for it and ends as the native
+    run does.  Slow (30-50 s: jax-md compiles its search)."""
+    runs = {}
+    for backend in ("native", "jaxmd"):
+        scene = periodic_box_scene(ndim=2, n_per_axis=16, v_rms=0.3, neighbour_backend=backend)
+        runs[backend] = driver.run(scene, 0.03, chunk_steps=5)
+    assert runs["jaxmd"].carry.nl.aux.cutoff > integrate.prepare(scene).nl.aux.cutoff
+    np.testing.assert_allclose(np.asarray(runs["jaxmd"].state.x), np.asarray(runs["native"].state.x), rtol=0,
+                               atol=1e-12)
+
+
 def test_progress_bar_reports_time_step_and_rate(capsys):
     driver.run(_small_sod(), 0.02, chunk_steps=5, progress=True)
     err = capsys.readouterr().err
