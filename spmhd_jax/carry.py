@@ -3,16 +3,19 @@
 ``Carry``: the state, its derived quantities and rates, the next Δt, the neighbour
 list, a ``Status`` and the step counters (``integrate.step`` maps one to the next).
 ``Status``: the first failed check of a step (``integrate.step``), with the step, the
-time of the last good state, the offending particle and value; ``code`` is one of the
-codes below, ``STATUS_MESSAGES`` names them.  ``SimulationError``: how the Python driver
+time of the last good state, the offending particle (its ``State.id``) and value;
+``code`` is one of the codes below, ``STATUS_MESSAGES`` names them.  ``SimulationError``: how the Python driver
 (``driver.run``) stops on a failed check, with the last good state.
 """
 from __future__ import annotations
+
+import dataclasses
 
 import equinox as eqx
 import jax.numpy as jnp
 
 from .neighbours import NeighbourList
+from .ordering import id_order, permute
 from .rates import Fluid, Rates
 from .state import State
 
@@ -36,7 +39,7 @@ class Status(eqx.Module):
     code: jnp.ndarray      # int32, one of the codes above
     step: jnp.ndarray      # step index at which it happened
     time: jnp.ndarray      # simulated time of the last good state
-    particle: jnp.ndarray  # offending particle (-1 if not particle-specific)
+    particle: jnp.ndarray  # offending particle's State.id (-1 if not particle-specific)
     value: jnp.ndarray     # offending value (quantity named by the code)
 
     @property
@@ -67,6 +70,20 @@ class Carry(eqx.Module):
     n_builds: jnp.ndarray   # neighbour-list rebuilds inside the scan
     # super-time-stepping sub-steps taken (0 without STS; not in snapshots: a restart counts from 0)
     n_sts: jnp.ndarray = eqx.field(default_factory=lambda: jnp.asarray(0, jnp.int32))
+
+    def permuted(self, perm) -> Carry:
+        """The same carry with the particles relabelled, particle i being old particle
+        perm[i] (``ordering.permute``): the state, its derived quantities and rates, and
+        the neighbour list (``NeighbourList.permuted``: the same pairs).  A step from it
+        gives the step from this carry, relabelled, up to the order of the sums.
+        Traceable."""
+        return dataclasses.replace(self, state=permute(self.state, perm), fluid=permute(self.fluid, perm),
+                                   rates=permute(self.rates, perm), nl=self.nl.permuted(perm))
+
+    def in_id_order(self) -> Carry:
+        """The carry with its particles in the order of their ids (``State.id``): how
+        ``driver.run`` and ``integrate.run_steps`` return it.  Traceable."""
+        return self.permuted(id_order(self.state.id))
 
 
 class SimulationError(RuntimeError):

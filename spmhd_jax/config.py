@@ -97,6 +97,12 @@ class Config:
     h_margin: float = option("float", 0.02, allowed=(0.0, "neighbour_skin"), closed=(True, False),
                              units="of h", doc="growth of h within a step allowed for when reusing the "
                              "neighbour list (checked again after the solve)")
+    particle_order: str = option("choice", "none", allowed=("none", "morton"),
+                                 doc="keep the particles in the order given, or put them in Morton "
+                                     "(Z-curve) order of their cells at every neighbour-list rebuild in a "
+                                     "step (ordering), so that neighbours are near in memory "
+                                     "(docs/performance.md: when it pays)",
+                                 reference="Morton 1966; Warren & Salmon 1993")
     mhd: bool = option("bool", False, doc="evolve a magnetic field (ideal SPMHD, physics.mhd)")
     induction: str = option("choice", "B/rho", allowed=("B/rho", "B") + POTENTIAL_INDUCTIONS,
                             doc="evolve B/ρ or B, or derive B from potentials in State.potential "

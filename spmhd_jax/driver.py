@@ -21,6 +21,12 @@ intact, the carry is on the error); SIGTERM and SIGINT end the run after the cur
 chunk with a restart snapshot and ``RunInterrupted``; ``divb_limit`` stops a run whose
 mean ε_divB = h|∇·B|/|B| exceeds it (``DivergenceError``); ``out_dir`` and
 ``checkpoint_dir`` are checked to be writable and to have room before the run starts.
+
+Order.  Inside a run the particles may be reordered at each neighbour-list rebuild
+(``Config.particle_order``); the hooks and the snapshots see them in the run's order,
+each named by its ``State.id``.  What ``run`` returns, and the carries and states on its
+errors, hold them in the order of their ids (``Carry.in_id_order``), a Status names a
+particle by its id.
 """
 from __future__ import annotations
 
@@ -49,6 +55,10 @@ from .state import State
 
 @dataclass
 class RunResult:
+    """What ``run`` returns.  ``carry`` holds the particles in the order of their ids
+    (``Carry.in_id_order``), whatever order the run kept them in (``Config.particle_order``):
+    particle i of ``state`` is particle i of the scene's state at the start."""
+
     carry: Carry
     history: list = field(default_factory=list)  # per-chunk diagnostics
     wall_time: float = 0.0
@@ -109,7 +119,7 @@ def write_restart(path, carry: Carry, scene: Scene, dt_min: float) -> str:
     try:
         return io.write_snapshot(path, carry, scene, dt_min)
     except OSError as err:
-        raise SnapshotWriteError(path, carry, err) from err
+        raise SnapshotWriteError(path, carry.in_id_order(), err) from err
 
 
 class Hook:
@@ -508,21 +518,22 @@ def _chunks(scene, carry, targets, chain, history, snapshots, checkpoints, signa
                 except ValueError:   # the last good state's h outgrew the box: stop below
                     i = int(jnp.argmax(carry.state.h))
                     carry = eqx.tree_at(lambda c: c.status, carry, make_status(
-                        H_EXCEEDS_BOX, carry.n_steps, carry.state.time, i, carry.state.h[i]))
+                        H_EXCEEDS_BOX, carry.n_steps, carry.state.time, carry.state.id[i], carry.state.h[i]))
                 else:
                     continue
                 code = H_EXCEEDS_BOX
             if code != OK:
                 for hook in chain:
                     hook.fail(carry, scene)
-                raise SimulationError(carry.status, carry.state, None if snapshots is None else snapshots.last_good)
+                raise SimulationError(carry.status, carry.state.in_id_order(),
+                                      None if snapshots is None else snapshots.last_good)
             retries = 0
             if divb_limit is not None:
                 eps = float(jnp.mean(divb_error(carry.state, carry.fluid, carry.rates)))
                 if not eps <= divb_limit:
                     for hook in chain:
                         hook.fail(good, scene)
-                    raise DivergenceError(eps, divb_limit, float(carry.state.time), good,
+                    raise DivergenceError(eps, divb_limit, float(carry.state.time), good.in_id_order(),
                                           None if snapshots is None else snapshots.last_good)
             for hook in chain:
                 carry = hook.after_chunk(carry, scene)
@@ -533,10 +544,10 @@ def _chunks(scene, carry, targets, chain, history, snapshots, checkpoints, signa
                     path = write_restart(io.snapshot_path(out_dir, "interrupted"), carry, scene, dt_min)
                 else:
                     path = None
-                raise RunInterrupted(path, signals.signum, carry, t_end)
+                raise RunInterrupted(path, signals.signum, carry.in_id_order(), t_end)
     for hook in chain:
         hook.close(carry, scene)
-    return RunResult(carry=carry, history=history.rows, wall_time=time.perf_counter() - t0,
+    return RunResult(carry=carry.in_id_order(), history=history.rows, wall_time=time.perf_counter() - t0,
                      snapshots=[] if snapshots is None else snapshots.paths)
 
 

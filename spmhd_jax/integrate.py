@@ -50,11 +50,12 @@ from .carry import (DT_COLLAPSE, H_NOT_CONVERGED, NEGATIVE, NEIGHBOUR_OVERFLOW, 
 from .config import Config, Params
 from .density import solve_density, step_tolerance
 from .neighbours import NeighbourList, NeighbourSearch
+from .ordering import curve_order, permute
 from .physics import mhd, nonideal
 from .physics.potentials import potential_field
 from .rates import Fluid, Rates, compute_rates, fluid_state
 from .scene import Scene
-from .state import Evolved, State
+from .state import Evolved, State, numbered
 
 def neighbour_search(config: Config) -> NeighbourSearch:
     return NeighbourSearch(box=config.box, kernel_radius=config.kernel_fn.radius,
@@ -95,7 +96,19 @@ def predicted_h(h, divv, dt, ndim):
     return h * jnp.exp(jnp.where(jnp.isfinite(g), g, 0.0))
 
 
-def locate(x, h_guess, m, nl: NeighbourList, config: Config, params: Params, batch_axis=None):
+def needs_rebuild(x, h_guess, nl: NeighbourList, config: Config, batch_axis=None):
+    """The rebuild decision of ``locate`` at positions ``x`` and the density solve's
+    starting guess ``h_guess``: whether the list could not cover h growing by
+    ``Config.h_margin`` during the solve (``NeighbourSearch.needs_rebuild``), shared by
+    the batch under ``batch_axis`` (any member's need decides)."""
+    xs, hs = jax.lax.stop_gradient(x), jax.lax.stop_gradient(h_guess)
+    rebuild = neighbour_search(config).needs_rebuild(xs, hs * (1.0 + config.h_margin), nl)
+    if batch_axis is not None:
+        rebuild = jax.lax.psum(rebuild.astype(jnp.int32), batch_axis) > 0
+    return rebuild
+
+
+def locate(x, h_guess, m, nl: NeighbourList, config: Config, params: Params, batch_axis=None, rebuild=None):
     """Neighbour update and density/h solve at positions ``x``: (nl, length, dens, stale,
     rebuilt).
 
@@ -112,13 +125,13 @@ def locate(x, h_guess, m, nl: NeighbourList, config: Config, params: Params, bat
     reported (``stale``).  ``batch_axis``: the name of an enclosing ``vmap``
     axis (``ensemble.py``); the rebuild decision and the second solve are then shared by
     the batch (any member's need decides for every member), which keeps each ``lax.cond``
-    a cond instead of a select that computes both branches every step."""
+    a cond instead of a select that computes both branches every step.  ``rebuild``: the
+    first rebuild decision, ``needs_rebuild`` if None (``step`` passes its own when it
+    has relabelled the particles for the rebuild: then ``nl`` is only rebuilt, not read)."""
     search = neighbour_search(config)
     xs, hs = jax.lax.stop_gradient(x), jax.lax.stop_gradient(h_guess)
-    # rebuild now if the list could not cover h growing by h_margin during the solve
-    rebuild = search.needs_rebuild(xs, hs * (1.0 + config.h_margin), nl)
-    if batch_axis is not None:
-        rebuild = jax.lax.psum(rebuild.astype(jnp.int32), batch_axis) > 0
+    if rebuild is None:   # rebuild now if the list could not cover h growing by h_margin during the solve
+        rebuild = needs_rebuild(x, h_guess, nl, config, batch_axis)
     nl = jax.lax.cond(rebuild, lambda: search.build(xs, hs, nl), lambda: nl)
 
     def solve(nl, h0, length):
@@ -261,11 +274,15 @@ def _check(state: State, fluid: Fluid, rates: Rates, dens, nl, stale, dt, dt_min
         code = jnp.where(failed, c, code)
         particle = jnp.where(failed, jnp.asarray(p, jnp.int32), particle)
         value = jnp.where(failed, jnp.asarray(v, jnp.float64), value)
+    # the particle named by its id, which does not change when the particles are reordered
+    particle = jnp.where(particle >= 0, state.id[jnp.maximum(particle, 0)], particle)
     return make_status(code, step, t_last, particle, value)
 
 
 def start(state: State, params: Params, config: Config, nl: NeighbourList, batch_axis=None) -> Carry:
-    """Derived quantities, rates and the first Δt at ``state`` (traceable)."""
+    """Derived quantities, rates and the first Δt at ``state`` (traceable; a State
+    without ids is numbered 0..N-1, ``state.numbered``)."""
+    state = numbered(state)
     nl, _, dens, fluid, rates, stale, _ = evaluate(state.x, evolved_variables(state, config), state, state.h, nl,
                                                    config, params,
                                                    field_is_physical=True, batch_axis=batch_axis)
@@ -278,17 +295,36 @@ def start(state: State, params: Params, config: Config, nl: NeighbourList, batch
                  n_steps=jnp.asarray(0, jnp.int32), n_builds=jnp.asarray(0, jnp.int32))
 
 
+def reorder(x, arrays, config: Config):
+    """``arrays`` (a pytree of per-particle arrays and scalars) relabelled into the
+    Morton order of the positions ``x`` (``ordering.curve_order``, ``ordering.permute``)."""
+    return permute(arrays, curve_order(x, config.box))
+
+
 def step(carry: Carry, params: Params, config: Config, t_end, dt_min, batch_axis=None) -> Carry:
     """One KDK step (module docstring) as tree maps over the ``state.Evolved`` variables;
     a failed step returns the old carry with its Status set (``batch_axis``: see
-    ``locate``)."""
+    ``locate``).
+
+    With ``Config.particle_order='morton'``, a step whose list must be rebuilt (at the
+    drifted positions) first puts its particles in Morton order (``reorder``): the state
+    (ids included), the half-kicked variables, the last rates, the drifted positions and
+    the h guesses, every per-particle array the rest of the step reads; the list is then
+    built in the new order.  Which particles are boundary particles is decided from the
+    positions at each evaluation, so it follows them.  The result is the unordered
+    step's, relabelled, up to the order of the sums."""
     s, r = carry.state, carry.rates.evolved
     d = config.ndim
     dt = jnp.minimum(carry.dt, jnp.asarray(t_end, s.time.dtype) - s.time)  # keep float32 runs float32
     half = kick(evolved_variables(s, config, carry.fluid.rho), r, 0.5 * dt)
     x_new = config.box.wrap(s.x + dt * half.v[:, :d])
     h_guess = predicted_h(s.h, carry.rates.divv, dt, d)
-    nl, length, dens, stale, rebuilt = locate(x_new, h_guess, s.m, carry.nl, config, params, batch_axis)
+    rebuild = None
+    if config.particle_order == "morton":
+        rebuild = needs_rebuild(x_new, h_guess, carry.nl, config, batch_axis)
+        arrays = (s, r, half, x_new, h_guess)
+        s, r, half, x_new, h_guess = jax.lax.cond(rebuild, lambda: reorder(x_new, arrays, config), lambda: arrays)
+    nl, length, dens, stale, rebuilt = locate(x_new, h_guess, s.m, carry.nl, config, params, batch_axis, rebuild)
     n_sub = 0
     if config.sts_substeps > 0:   # K(Δt/2) · drift · D(Δt) · K(Δt/2): module docstring
         w, u, n_sub = sts_cycle(half.w, s.u if half.u is None else half.u, dt, dens, s.m, x_new, nl.idx, config,
@@ -437,10 +473,14 @@ def run_steps(state: State, params: Params, config: Config, nl: NeighbourList, n
     ``checkpoint=True`` (or "step") rematerialises each step in reverse mode, "nested"
     also segments of ⌈√n_steps⌉ steps (memory ∝ √n_steps; ``_scan_steps``).
     ``batch_axis``: see ``locate`` (``ensemble.py``).  ``observe(carry)``: a pytree
-    recorded after every step; then (carry, stacked observations) is returned.
+    recorded after every step (of the carry in the run's order, ``Config.particle_order``);
+    then (carry, stacked observations) is returned.  The carry returned holds the
+    particles in the order of their ids (``Carry.in_id_order``): particle i is the
+    particle with ``State.id`` i.
     """
     carry = start(state, params, config, nl, batch_axis)
     carry, obs = _scan_steps(carry, params, config, n_steps, jnp.inf, 0.0, checkpoint, batch_axis, observe)
+    carry = carry.in_id_order()
     return carry if observe is None else (carry, obs)
 
 

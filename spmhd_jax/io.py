@@ -1,9 +1,11 @@
 """Snapshots: one ``.npz`` format with a JSON ``meta`` entry, written atomically.
 
-Arrays (format 3): ``x`` (N×d), ``v`` (N×3), ``rho``, ``u``, ``P``, ``h``, ``m``, ``alpha``,
-``time``, ``version``, and where the Config carries them ``B`` (N×3), ``psi``, ``alpha_B``,
-``potential`` (N×3) (``state.carried_fields``; format 2, which wrote them always, zeros
-where absent, still loads); ``meta`` is a
+Arrays (format 4): ``x`` (N×d), ``v`` (N×3), ``rho``, ``u``, ``P``, ``h``, ``m``, ``alpha``,
+``id`` (int32, the particles' identities ``State.id``), ``time``, ``version``, and where the
+Config carries them ``B`` (N×3), ``psi``, ``alpha_B``, ``potential`` (N×3)
+(``state.carried_fields``; format 2, which wrote them always, zeros where absent, and
+format 3 still load; formats 2 and 3 have no ``id``: their particles are numbered
+0..N-1 in the file's order); ``meta`` is a
 JSON string with the Config, the Params, the setup's metadata, the step count and the
 run's ``dt_min``.  Restart data (everything the next leapfrog step reads that is not in
 the State): ``fluid.*`` (the derived quantities, ρ, Ω, P, c_s, … at the state, those the Carry
@@ -13,6 +15,12 @@ time step), ``n_steps``, ``n_builds`` and the neighbour list's build positions a
 smoothing lengths ``nl.x_build``, ``nl.h_build`` with its capacity ``nl.capacity``
 (the native backend rebuilds the same rows from them).  ``restart`` turns these back
 into a Carry, so a run continued from a snapshot is bit-for-bit the run that wrote it.
+
+Order.  The particles are stored in the order the run held them (``Config.particle_order``
+reorders them at neighbour-list rebuilds), each named by ``id``, so that a restart
+continues in that order.  ``snapshot_arrays`` (what the plots and the sarracen export
+read) returns them in the order of their ids: particle i is the same particle in every
+snapshot of a run.
 
 Files are written to a temporary file in the same folder, fsynced, then renamed over
 the target (``os.replace``) and the folder fsynced, so a crash never leaves a
@@ -41,9 +49,10 @@ from .rates import Fluid, Rates
 from .scene import Scene
 from .state import State, carried_fields
 
-FORMAT_VERSION = 3
-# format 2 wrote every optional field (zeros where the Config has none); it still loads
-READABLE_VERSIONS = (2, 3)
+FORMAT_VERSION = 4
+# format 2 wrote every optional field (zeros where the Config has none); formats 2 and 3
+# have no ``id`` (their particles are numbered in the file's order); they still load
+READABLE_VERSIONS = (2, 3, 4)
 ARRAYS = ("x", "v", "rho", "u", "P", "h", "m", "alpha")
 # present where the Config carries them (``state.carried_fields``)
 OPTIONAL_ARRAYS = ("B", "psi", "alpha_B", "potential")
@@ -97,7 +106,8 @@ def write_snapshot(path, carry, scene, dt_min: float = 0.0) -> str:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     s, f = carry.state, carry.fluid
-    arrays = dict(x=s.x, v=s.v, rho=f.rho, u=s.u, P=f.P, h=s.h, m=s.m, alpha=s.alpha, time=s.time,
+    ids = jnp.arange(s.n, dtype=jnp.int32) if s.id is None else s.id
+    arrays = dict(x=s.x, v=s.v, rho=f.rho, u=s.u, P=f.P, h=s.h, m=s.m, alpha=s.alpha, id=ids, time=s.time,
                   version=FORMAT_VERSION)
     arrays |= {k: getattr(s, k) for k in OPTIONAL_ARRAYS if getattr(s, k) is not None}
     arrays |= {f"fluid.{k}": getattr(carry.fluid, k) for k in _FLUID if getattr(carry.fluid, k) is not None}
@@ -148,7 +158,7 @@ def _expected_shape(key, n, d):
         return (n, d)
     if key in _VECTORS:
         return (n, 3)
-    if key in ARRAYS or key == "nl.h_build":
+    if key in ARRAYS or key in ("id", "nl.h_build"):
         return (n,)
     return None  # another per-particle field of Fluid or Rates: (N,) or (N, k)
 
@@ -156,9 +166,11 @@ def _expected_shape(key, n, d):
 def load_snapshot(path) -> dict:
     """Read and validate a snapshot: the format version, every field of ``ARRAYS`` (and
     of ``RESTART_ARRAYS`` where any is present) with its shape (N from ``m``, d from
-    ``x``) and finite values; a failure raises ``ValueError`` naming the field.
+    ``x``) and finite values, ``id`` a permutation of 0..N-1; a failure raises
+    ``ValueError`` naming the field.
 
-    Returns a dict of numpy arrays plus ``time`` (float) and ``meta`` (dict).
+    Returns a dict of numpy arrays in the file's order (``id`` = 0..N-1 for a file of
+    format 2 or 3, which has none) plus ``time`` (float) and ``meta`` (dict).
     """
     path = Path(path)
     if not path.exists():
@@ -180,7 +192,8 @@ def load_snapshot(path) -> dict:
         missing = [k for k in want if k not in data.files]
         if missing:
             raise ValueError(f"snapshot {path}: missing field(s) {missing}")
-        want = want + tuple(k for k in OPTIONAL_ARRAYS + (RESTART_FIELDS if restart else ()) if k in data.files)
+        want = want + tuple(k for k in ("id",) + OPTIONAL_ARRAYS + (RESTART_FIELDS if restart else ())
+                            if k in data.files)
         out = {k: np.array(data[k]) for k in want}
     try:
         out["meta"] = json.loads(str(out["meta"]))
@@ -203,24 +216,30 @@ def load_snapshot(path) -> dict:
             bad = int(np.argmax(~np.isfinite(out[k]).reshape(n, -1).all(axis=1))) if shape else -1
             where = f" (first at particle {bad})" if shape else ""
             raise ValueError(f"snapshot {path}: field {k} has non-finite values{where}")
+    if "id" not in out:
+        out["id"] = np.arange(n, dtype=np.int32)
+    elif not np.issubdtype(out["id"].dtype, np.integer) or not np.array_equal(np.sort(out["id"]), np.arange(n)):
+        raise ValueError(f"snapshot {path}: field id is not a permutation of 0..{n - 1} (dtype {out['id'].dtype})")
+    out["id"] = out["id"].astype(np.int32)
     out["time"] = float(out["time"])
     return out
 
 
 def snapshot_arrays(snap, scene=None) -> dict:
-    """Per-particle numpy arrays (x, v, rho, u, h, m and where present B, P, psi, alpha,
-    alpha_B, divB) with ``time``, ``kernel``, ``hfact``, ``gamma`` and ``box`` (None where
-    unknown) from a snapshot dict (``load_snapshot``), a snapshot path, or a RunResult
-    (the plots and the sarracen export take any of these).  A RunResult does not carry
-    its Config: pass its ``scene`` for the kernel, h_fact, γ and box."""
+    """Per-particle numpy arrays (x, v, rho, u, h, m, id and where present B, P, psi,
+    alpha, alpha_B, divB) in the order of the particles' ids (particle i has id i), with
+    ``time``, ``kernel``, ``hfact``, ``gamma`` and ``box`` (None where unknown), from a
+    snapshot dict (``load_snapshot``), a snapshot path, or a RunResult (the plots and the
+    sarracen export take any of these).  A RunResult does not carry its Config: pass its
+    ``scene`` for the kernel, h_fact, γ and box."""
     if isinstance(snap, (str, Path)):
         snap = load_snapshot(snap)
     if hasattr(snap, "carry"):
         c = snap.carry
         s, f = c.state, c.fluid
         out = dict(x=s.x, v=s.v, B=s.B, rho=f.rho, P=f.P, u=s.u, h=s.h, m=s.m, psi=s.psi, alpha=s.alpha,
-                   alpha_B=s.alpha_B, divB=c.rates.divB)
-        out = {k: np.asarray(v) for k, v in out.items() if v is not None}
+                   alpha_B=s.alpha_B, divB=c.rates.divB, id=s.id)
+        out = _in_id_order({k: np.asarray(v) for k, v in out.items() if v is not None})
         out["time"] = float(s.time)
         out["kernel"] = None if scene is None else scene.config.kernel
         out["hfact"] = None if scene is None else float(scene.params.hfact)
@@ -233,11 +252,12 @@ def snapshot_arrays(snap, scene=None) -> dict:
     if missing:
         raise ValueError(f"snapshot_arrays: the snapshot has no field(s) {missing}")
     out = {k: np.asarray(snap[k]) for k in ("x", "v", "rho", "u", "h", "m")}
-    for k in ("B", "P", "psi", "alpha", "alpha_B"):
+    for k in ("B", "P", "psi", "alpha", "alpha_B", "id"):
         if k in snap:
             out[k] = np.asarray(snap[k])
     if "rates.divB" in snap:
         out["divB"] = np.asarray(snap["rates.divB"])
+    out = _in_id_order(out)
     meta = snap.get("meta", {})
     out["time"] = float(snap.get("time", 0.0))
     out["kernel"] = meta.get("config", {}).get("kernel")
@@ -246,6 +266,17 @@ def snapshot_arrays(snap, scene=None) -> dict:
     box = meta.get("config", {}).get("box")
     out["box"] = None if box is None else Box(tuple(box["lo"]), tuple(box["hi"]), tuple(box["periodic"]))
     return out
+
+
+def _in_id_order(arrays: dict) -> dict:
+    """The per-particle numpy ``arrays`` ordered by their ``id`` entry (numbered 0..N-1 in
+    the order given where there is none)."""
+    n = arrays["x"].shape[0]
+    ids = arrays.get("id")
+    if ids is None:
+        return arrays | {"id": np.arange(n, dtype=np.int32)}
+    order = np.argsort(ids, kind="stable")
+    return {k: v[order] for k, v in arrays.items()}
 
 
 def restart(path):
@@ -272,7 +303,8 @@ def restart(path):
     j = jnp.asarray
     optional = {k: j(snap[k]) if k in snap else None for k in OPTIONAL_ARRAYS}
     state = State(x=j(snap["x"]), v=j(snap["v"]), m=j(snap["m"]), u=j(snap["u"]), h=j(snap["h"]),
-                  alpha=j(snap["alpha"]), time=j(np.asarray(snap["time"], snap["x"].dtype)), **optional)
+                  alpha=j(snap["alpha"]), time=j(np.asarray(snap["time"], snap["x"].dtype)), id=j(snap["id"]),
+                  **optional)
     try:
         scene = Scene(state=state, config=config, params=params, meta=meta.get("setup", {}))
     except ValueError as err:

@@ -19,18 +19,21 @@ LABELS = {"rho": r"$\rho$", "vx": r"$v_x$", "vy": r"$v_y$", "P": r"$P$", "u": r"
 
 
 def particle_fields(snap) -> dict:
-    """Per-particle 1D fields (numpy) from a snapshot dict or a RunResult."""
+    """Per-particle 1D fields (numpy) from a snapshot dict or a RunResult, in the order of
+    the particles' ids."""
     if hasattr(snap, "carry"):
         s, f = snap.carry.state, snap.carry.fluid
-        snap = dict(x=s.x, v=s.v, B=s.B, rho=f.rho, P=f.P, u=s.u, h=s.h, alpha=s.alpha, time=s.time)
+        snap = dict(x=s.x, v=s.v, B=s.B, rho=f.rho, P=f.P, u=s.u, h=s.h, alpha=s.alpha, time=s.time, id=s.id)
     x = np.asarray(snap["x"])
-    v = np.asarray(snap["v"])
+    order = np.argsort(np.asarray(snap["id"]), kind="stable") if snap.get("id") is not None else np.arange(len(x))
+    x = x[order]
+    v = np.asarray(snap["v"])[order]
     out = dict(x=x[:, 0], vx=v[:, 0], vy=v[:, 1], vz=v[:, 2])
     if snap.get("B") is not None:   # hydrodynamics carries no field
-        B = np.asarray(snap["B"])
+        B = np.asarray(snap["B"])[order]
         out |= dict(Bx=B[:, 0], By=B[:, 1], Bz=B[:, 2])
     for k in ("rho", "P", "u", "h", "alpha"):
-        out[k] = np.asarray(snap[k])
+        out[k] = np.asarray(snap[k])[order]
     out["time"] = float(snap["time"])
     return out
 

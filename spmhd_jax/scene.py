@@ -4,13 +4,14 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from .config import Config, Params
-from .state import State, for_config
+from .state import State, for_config, numbered
 
 
 @dataclass(frozen=True)
 class Scene:
     """``state`` is stored with only the optional fields ``config`` carries
-    (``state.for_config``: a hydrodynamics scene holds no B, ψ or α_B)."""
+    (``state.for_config``: a hydrodynamics scene holds no B, ψ or α_B) and with the
+    particles' ids (``state.numbered``: 0..N-1 where the State has none)."""
 
     state: State
     config: Config
@@ -28,7 +29,7 @@ class Scene:
         if not self.config.potential_field and self.state.potential is not None:
             raise ValueError(f"Scene: the state carries potentials but Config.induction={self.config.induction!r} "
                              "evolves B (choose 'euler_potentials' or 'vector_potential', or drop the potential)")
-        object.__setattr__(self, "state", for_config(self.state, self.config))
+        object.__setattr__(self, "state", numbered(for_config(self.state, self.config)))
 
     def astype(self, dtype) -> "Scene":
         """The same scene with every floating-point leaf of the State and Params in

@@ -18,6 +18,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .ordering import id_order, permute
+
 
 class State(eqx.Module):
     """Particle data (all arrays, leading axis N).
@@ -37,6 +39,11 @@ class State(eqx.Module):
             them (``physics.potentials``: the carried parts α̃, β̃ of the Euler potentials
             in columns 0 and 1, or the vector potential A); then ``B`` is the field
             reconstructed from them at the state's positions.  None otherwise.
+    id:     the particles' identities, (N,) int32, a permutation of 0..N-1 (``make_state``
+            numbers them in the order given).  A run may hold its particles in another
+            order (``Config.particle_order``); ``id`` names each one, and the results a
+            run returns are in the order of the ids (``in_id_order``).  None only in a
+            State built by hand; ``Scene`` and ``integrate.start`` number those 0..N-1.
     """
 
     x: jnp.ndarray
@@ -50,6 +57,7 @@ class State(eqx.Module):
     psi: jnp.ndarray | None
     time: jnp.ndarray
     potential: jnp.ndarray | None = None
+    id: jnp.ndarray | None = None
 
     @property
     def n(self) -> int:
@@ -59,6 +67,25 @@ class State(eqx.Module):
     def ndim(self) -> int:
         return self.x.shape[1]
 
+    def in_id_order(self) -> State:
+        """The same particles ordered by ``id`` (particle i is the one with id i).
+        Traceable."""
+        return permute(self, id_order(self.id))
+
+
+def numbered(state: State) -> State:
+    """``state`` with ``id`` = 0..N-1 where it has none; else ``state``, its ids checked
+    (where they are concrete) to be a permutation of 0..N-1 (``ValueError`` otherwise)."""
+    n = state.x.shape[0]
+    if state.id is None:
+        return dataclasses.replace(state, id=jnp.arange(n, dtype=jnp.int32))
+    ids = state.id
+    if ids.shape != (n,) or not jnp.issubdtype(ids.dtype, jnp.integer):
+        raise ValueError(f"State: id must be an (N,) integer array with N={n}, got shape {ids.shape} {ids.dtype}")
+    if not isinstance(ids, jax.core.Tracer) and not np.array_equal(np.sort(np.asarray(ids)), np.arange(n)):
+        raise ValueError(f"State: id must be a permutation of 0..{n - 1} (each particle named once)")
+    return state
+
 
 def make_state(x, v, m, u, h, alpha=None, B=None, psi=None, time=0.0, dtype=jnp.float64,
                alpha_B=None, potential=None) -> State:
@@ -66,7 +93,8 @@ def make_state(x, v, m, u, h, alpha=None, B=None, psi=None, time=0.0, dtype=jnp.
 
     ``v``, ``B`` and ``potential`` may be given with fewer than 3 components; they are
     padded to 3.  With ``potential`` (Euler potentials or the vector potential) ``B``
-    is left at zero: the run reconstructs it (``integrate.start``).
+    is left at zero: the run reconstructs it (``integrate.start``).  The particles are
+    numbered in the order given (``id`` = 0..N-1).
     Scalars for ``m``, ``u``, ``h``, ``alpha`` and ``alpha_B`` are broadcast to all particles.
     """
     x = np.asarray(x, dtype=np.float64)
@@ -123,7 +151,7 @@ def make_state(x, v, m, u, h, alpha=None, B=None, psi=None, time=0.0, dtype=jnp.
     return State(
         x=as_j(x), v=as_j(v), m=as_j(m), u=as_j(u), h=as_j(h), alpha=as_j(alpha), alpha_B=as_j(alpha_B),
         B=as_j(B), psi=as_j(psi), time=jnp.asarray(time, dtype=dtype),
-        potential=None if potential is None else as_j(potential),
+        potential=None if potential is None else as_j(potential), id=jnp.arange(n, dtype=jnp.int32),
     )
 
 

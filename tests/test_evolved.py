@@ -22,7 +22,7 @@ def test_hydro_carry_holds_no_magnetic_array():
     scene = periodic_box_scene(ndim=2, n_per_axis=12)
     carry = integrate.advance(integrate.prepare(scene), scene.params, jnp.inf, 0.0, scene.config, 2)
     assert int(carry.status.code) == 0
-    assert _field_names(carry.state) == {"x", "v", "m", "u", "h", "alpha", "time"}
+    assert _field_names(carry.state) == {"x", "v", "m", "u", "h", "alpha", "time", "id"}
     assert _field_names(carry.fluid) == {"h", "rho", "omega", "P", "cs", "vfast"}
     assert _field_names(carry.rates) == {"dvdt", "dudt", "dalphadt", "divv", "vsig"}
     # the only 3-vectors per particle are v and its rate
@@ -34,7 +34,7 @@ def test_hydro_carry_holds_no_magnetic_array():
 def test_mhd_carry_holds_what_its_config_evolves():
     scene = setups.make_scene("orszag-tang", ndim=2, nx=16)   # B/ρ, cleaning, price2018 resistivity
     carry = integrate.prepare(scene)
-    assert _field_names(carry.state) == {"x", "v", "m", "u", "h", "alpha", "B", "psi", "time"}
+    assert _field_names(carry.state) == {"x", "v", "m", "u", "h", "alpha", "B", "psi", "time", "id"}
     assert carry.rates.dalphaBdt is None and carry.rates.alphaB is not None
     hydro = periodic_box_scene(ndim=2, n_per_axis=16)
     assert len(jax.tree.leaves(integrate.prepare(hydro))) < len(jax.tree.leaves(carry))
@@ -82,8 +82,9 @@ def test_carried_fields():
 
 @pytest.mark.parametrize("name", ["sod", "orszag_tang"])
 def test_format2_snapshot_restarts(name):
-    """A snapshot of format 2 (every optional field written, zeros where absent) still
-    loads and restarts: three more steps equal those the code that wrote it took
+    """A snapshot of format 2 (every optional field written, zeros where absent, no
+    particle ids) still loads, its particles numbered in the file's order, and restarts:
+    three more steps, in the order of the ids, equal those the code that wrote it took
     (``tests/data/format2_continued.npz``), to 1e-13 relative."""
     from pathlib import Path
 
@@ -92,7 +93,8 @@ def test_format2_snapshot_restarts(name):
     data = Path(__file__).parent / "data"
     scene, carry, _ = io.restart(data / f"format2_{name}.npz")
     assert (scene.state.B is None) == (name == "sod")
-    carry = integrate.advance(carry, scene.params, jnp.inf, 0.0, scene.config, 3)
+    np.testing.assert_array_equal(np.asarray(scene.state.id), np.arange(scene.state.n))  # numbered in file order
+    carry = integrate.advance(carry, scene.params, jnp.inf, 0.0, scene.config, 3).in_id_order()
     with np.load(data / "format2_continued.npz") as ref:
         for f in ("x", "v", "u", "h", "B"):
             expected = ref[f"{name}/{f}"]

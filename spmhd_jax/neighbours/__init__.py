@@ -92,6 +92,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..box import Box
+from ..ordering import inverse, permute
 from .jaxmd import JaxMDBackend
 from .native import NativeBackend
 
@@ -113,7 +114,8 @@ class NeighbourList(eqx.Module):
     h_build:  (N,) smoothing lengths at the last build.
     near_count: (N,) int32 number of entries of (3), which come first in each row, at
               the last build (module docstring; K + 1 where the build failed).
-    aux:      backend state (None for ``native``; a ``jaxmd.JaxMDAux`` for ``jaxmd``).
+    aux:      backend state (None for ``native``; a ``jaxmd.JaxMDAux`` for ``jaxmd``),
+              with a method ``permuted(perm, inv)`` (``NeighbourList.permuted``).
               Not part of the public interface.
     """
 
@@ -148,6 +150,22 @@ class NeighbourList(eqx.Module):
     def mask(self) -> jnp.ndarray:
         """(N, K) bool: True for real entries of ``idx`` (False for the padding N)."""
         return self.idx < self.idx.shape[0]
+
+    def permuted(self, perm) -> NeighbourList:
+        """The same list for the particles relabelled by ``perm`` (particle i is old
+        particle perm[i], ``ordering.permute``): row i is old row perm[i] with each entry
+        b replaced by b's new label (padding stays N), the build data and counts permuted
+        alike, the backend state by its own ``permuted(perm, inv)``.  The pairs, the
+        order of each row's entries and the validity proof are those of the list given.
+        Traceable."""
+        n = self.idx.shape[0]
+        inv = inverse(perm)
+        rows = permute(self.idx, perm)
+        idx = jnp.where(rows < n, inv.at[jnp.minimum(rows, n - 1)].get(mode="promise_in_bounds"), n)
+        count, x_build, h_build, near_count = permute((self.count, self.x_build, self.h_build, self.near_count), perm)
+        aux = None if self.aux is None else self.aux.permuted(perm, inv)
+        return NeighbourList(idx=idx.astype(self.idx.dtype), count=count, x_build=x_build, h_build=h_build,
+                             near_count=near_count, aux=aux)
 
 
 class Backend(Protocol):

@@ -38,6 +38,15 @@ class JaxMDAux(eqx.Module):
     open_axes: tuple = eqx.field(static=True)       # axes shifted by their minimum
     pad_1d: bool = eqx.field(static=True)           # 1D embedded in 2D
 
+    def permuted(self, perm, inv) -> JaxMDAux:
+        """The jax-md list for the particles relabelled by ``perm`` (``inv`` its inverse):
+        rows and reference positions permuted, entries mapped to their new labels."""
+        idx, ref = self.nbrs.idx, self.nbrs.reference_position
+        n = ref.shape[0]
+        rows = idx[perm]
+        rows = jnp.where(rows < n, inv[jnp.minimum(rows, n - 1)], n).astype(idx.dtype)
+        return eqx.tree_at(lambda a: a.nbrs, self, self.nbrs.set(idx=rows, reference_position=ref[perm]))
+
 
 def _geometry(box: Box, xn, cutoff_jm):
     """Emulated all-periodic box widths and the open axes."""
