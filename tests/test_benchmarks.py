@@ -5,7 +5,7 @@ import json
 
 import pytest
 
-from benchmarks import cost, precision
+from benchmarks import cost, ordering, precision
 
 
 @pytest.fixture
@@ -41,3 +41,20 @@ def test_cost_benchmark_row(results, capsys):
     assert row["capacity"] >= row["mean_neighbours"] >= row["mean_prefix"] > 0
     assert row["compile_cold_s"] > 0 and row["compile_cached_s"] is None
     assert row["peak_rss_kb_per_particle"] > 0
+
+
+@pytest.mark.slow
+def test_ordering_benchmark_table_and_json(results, tmp_path, capsys):
+    """The smallest slab run briefly, then the four orders timed once (slow: 40-60 s of
+    compiles)."""
+    snap = tmp_path / "mixed.npz"
+    assert ordering.main(["--nx", "16", "--nz", "8", "--t-mix", "0.01", "--snapshot", str(snap), "--steps", "1",
+                          "--rounds", "1"]) == 0
+    assert snap.exists() and "reorder per rebuild" in capsys.readouterr().out
+    res = json.loads((results / "ordering.json").read_text())
+    assert set(res["step"]) == {"lattice", "shuffled", "curve", "morton"}
+    for case in res["step"].values():
+        assert 0 < case["fastest"] <= case["median"] and case["cpu_fastest"] > 0
+    assert max(res["agreement_with_lattice"].values()) < 1e-10
+    locality = res["median_index_distance_of_neighbours"]
+    assert locality["curve"] < locality["shuffled"]
