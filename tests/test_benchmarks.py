@@ -5,7 +5,7 @@ import json
 
 import pytest
 
-from benchmarks import cost, mhd_suite, precision
+from benchmarks import cost, mhd_suite, ordering, precision
 
 
 @pytest.fixture
@@ -53,3 +53,20 @@ def test_mhd_suite_benchmark_rows(results, capsys):
     # one preset per shipped reference: rj-5a is the brio-wu-gamma2 problem
     assert mhd_suite.suite_presets() == ["brio-wu", "brio-wu-gamma2", "rj-1a", "rj-1b", "rj-2a", "rj-2b", "rj-3a",
                                          "rj-4a", "rj-4b", "rj-4c", "rj-4d"]
+
+
+@pytest.mark.slow
+def test_ordering_benchmark_table_and_json(results, tmp_path, capsys):
+    """The smallest slab run briefly, then the four orders timed once (slow: 40-60 s of
+    compiles)."""
+    snap = tmp_path / "mixed.npz"
+    assert ordering.main(["--nx", "16", "--nz", "8", "--t-mix", "0.01", "--snapshot", str(snap), "--steps", "1",
+                          "--rounds", "1"]) == 0
+    assert snap.exists() and "reorder per rebuild" in capsys.readouterr().out
+    res = json.loads((results / "ordering.json").read_text())
+    assert set(res["step"]) == {"lattice", "shuffled", "curve", "morton"}
+    for case in res["step"].values():
+        assert 0 < case["fastest"] <= case["median"] and case["cpu_fastest"] > 0
+    assert max(res["agreement_with_lattice"].values()) < 1e-10
+    locality = res["median_index_distance_of_neighbours"]
+    assert locality["curve"] < locality["shuffled"]
