@@ -349,6 +349,7 @@ def test_density_solve_on_the_near_prefixes_and_its_fallback_to_the_whole_rows()
     assert float(jnp.max(jnp.abs(on_prefix.h / whole.h - 1))) > 5e-4   # 10 h_tol (measured 9.8e-4)
 
 
+@pytest.mark.slow
 def test_blocked_pair_loops_give_the_same_bits_and_gradients(monkeypatch):
     """The force and density passes visit the particles in blocks
     (operators.blocked_neighbour_loop; one block below operators.BLOCK particles).  With

@@ -15,7 +15,9 @@ TEST_SIZES = {"orszag_tang.ipynb": "32"}
 NOTEBOOKS = sorted((Path(__file__).resolve().parent.parent / "notebooks").glob("*.ipynb"))
 
 
-@pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.name)
+# the gradient study notebook takes minutes: under -m slow
+@pytest.mark.parametrize("path", [pytest.param(p, marks=pytest.mark.slow) if p.stem == "gradient_study" else p
+                                  for p in NOTEBOOKS], ids=lambda p: p.name)
 def test_notebook_runs(path, monkeypatch, tmp_path):
     matplotlib.use("Agg")
     if path.name in TEST_SIZES:

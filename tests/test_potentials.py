@@ -204,6 +204,7 @@ def energy_history(scene, t_end):
     return np.array([h["time"] for h in r.history]), np.array([h["E_tot"] / E0 - 1 for h in r.history])
 
 
+@pytest.mark.slow
 def test_vector_potential_energy_runs_away_in_3d():
     """The known failure of the hybrid vector-potential scheme (Price 2010; review §3.4),
     shown, not hidden: on the 3D field of ``shear_3d_scene`` (12³) the total energy of the
