@@ -23,8 +23,7 @@ devices gives the same bits as on one (``tests/test_devices.py``); sums over par
 (the conserved totals of ``diagnostics``) may differ in the last bits.
 
 Devices of one CPU.  JAX's CPU backend exposes one device unless told otherwise before
-it starts (``use_cpu_devices``; the CLI does it).  XLA runs each pair pass on one core
-of a device, so the cores of a CPU are used through CPU devices, one per core.
+it starts (``use_cpu_devices``; the CLI exposes one per core).
 """
 from __future__ import annotations
 
