@@ -181,7 +181,7 @@ def test_sigint_writes_an_interrupted_snapshot_and_a_second_signal_is_left_to_th
 
 def _cli_env(**extra):
     """The environment of a CLI subprocess: this checkout on the path, and the test
-    session's persistent compilation cache (the same XLA flags: its programs load)."""
+    run's persistent compilation cache (the same XLA flags: its programs load)."""
     env = dict(os.environ, PYTHONPATH=str(Path(driver.__file__).parents[1]), **extra)
     cache = jax.config.jax_compilation_cache_dir
     if cache:
