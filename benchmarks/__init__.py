@@ -27,3 +27,12 @@ def write_results(name: str, payload: dict, argv=None) -> Path:
     path.write_text(json.dumps(dict(meta=meta, **payload), indent=2))
     print(f"written {path}")
     return path
+
+
+def read_reply(proc) -> dict:
+    """The next JSON line a worker subprocess (``subprocess.Popen`` with text pipes)
+    writes to its stdout; ``RuntimeError`` if it stopped instead."""
+    line = proc.stdout.readline()
+    if not line:
+        raise RuntimeError("a worker stopped (see its error above)")
+    return json.loads(line)

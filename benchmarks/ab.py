@@ -15,13 +15,12 @@ slab without the field (Config.mhd off).
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import statistics
 import subprocess
 import sys
 
-from benchmarks import write_results
+from benchmarks import read_reply, write_results
 
 WORKER = r"""
 import json, sys, time
@@ -63,13 +62,6 @@ def _start(tree, args):
     return proc
 
 
-def _read(proc):
-    line = proc.stdout.readline()
-    if not line:
-        raise RuntimeError("a worker stopped (see its error above)")
-    return json.loads(line)
-
-
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--old", required=True, help="source tree A (a checkout's root)")
@@ -87,13 +79,13 @@ def main(argv=None):
     info = {}
     for name, tree in trees.items():   # one at a time: the two compiles do not overlap
         procs[name] = _start(tree, args)
-        info[name] = _read(procs[name])
+        info[name] = read_reply(procs[name])
     times = {name: [] for name in trees}
     for r in range(args.rounds):
         for name in (("old", "new") if r % 2 == 0 else ("new", "old")):
             procs[name].stdin.write("go\n")
             procs[name].stdin.flush()
-            times[name].append(_read(procs[name])["ns"])
+            times[name].append(read_reply(procs[name])["ns"])
         print(f"round {r + 1}: old {times['old'][-1]:.0f}  new {times['new'][-1]:.0f} ns/particle-step", flush=True)
     for p in procs.values():
         p.stdin.close()

@@ -14,13 +14,12 @@ times, the wall/CPU ratio of the timed chunks, and writes them as JSON
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import statistics
 import subprocess
 import sys
 
-from benchmarks import write_results
+from benchmarks import read_reply, write_results
 
 WORKER = r"""
 import json, sys, time
@@ -55,13 +54,6 @@ def _start(n_dev, args):
                              str(args.devices)], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, env=env)
 
 
-def _read(proc):
-    line = proc.stdout.readline()
-    if not line:
-        raise RuntimeError("a worker stopped (see its error above)")
-    return json.loads(line)
-
-
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--nx", type=int, default=64)
@@ -76,7 +68,7 @@ def main(argv=None):
     procs, info = {}, {}
     for k in counts:   # one at a time: the compiles do not overlap
         procs[k] = _start(k, args)
-        info[k] = _read(procs[k])
+        info[k] = read_reply(procs[k])
     if info[1]["check"] != info[args.devices]["check"]:
         raise RuntimeError(f"the runs differ: {info[1]['check']!r} against {info[args.devices]['check']!r}")
     times = {k: [] for k in counts}
@@ -85,7 +77,7 @@ def main(argv=None):
         for k in (counts if r % 2 == 0 else counts[::-1]):
             procs[k].stdin.write("go\n")
             procs[k].stdin.flush()
-            row = _read(procs[k])
+            row = read_reply(procs[k])
             times[k].append(row["ns"])
             cpu[k].append(row["cpu"])
         print(f"round {r + 1}: " + "  ".join(f"{k} device(s) {times[k][-1]:.0f}" for k in counts)
