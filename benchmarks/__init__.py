@@ -36,3 +36,17 @@ def read_reply(proc) -> dict:
     if not line:
         raise RuntimeError("a worker stopped (see its error above)")
     return json.loads(line)
+
+
+def run_child(cmd, what: str, env=None) -> dict:
+    """Run ``cmd`` (a benchmark's own ``--one``/``--child`` mode) from the repository root
+    and return the JSON of its last stdout line; on failure print its stderr's end and
+    exit with ``what`` named."""
+    import subprocess
+
+    res = subprocess.run(cmd, capture_output=True, text=True, cwd=Path(__file__).resolve().parent.parent,
+                         env=dict(os.environ) if env is None else env)
+    if res.returncode != 0:
+        print(res.stderr[-3000:], file=sys.stderr)
+        raise SystemExit(f"{what} failed")
+    return json.loads(res.stdout.strip().splitlines()[-1])

@@ -40,13 +40,12 @@ import argparse
 import json
 import os
 import resource
-import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
 
-from . import write_results
+from . import run_child, write_results
 
 
 def _timed(fn, *args, repeats=3):
@@ -211,11 +210,7 @@ def _run_case(args, n, physics, dtype, cache_dir=None):
     if cache_dir is not None:
         env.update(JAX_COMPILATION_CACHE_DIR=str(cache_dir), JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0",
                    JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES="0")
-    res = subprocess.run(cmd, capture_output=True, text=True, cwd=Path(__file__).resolve().parent.parent, env=env)
-    if res.returncode != 0:
-        print(res.stderr[-3000:], file=sys.stderr)
-        raise SystemExit(f"cost: {physics} {dtype} n={n} failed")
-    return json.loads(res.stdout.strip().splitlines()[-1])
+    return run_child(cmd, f"cost: {physics} {dtype} n={n}", env)
 
 
 def main(argv=None):

@@ -24,13 +24,11 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import subprocess
 import sys
 import tempfile
 from pathlib import Path
 
-from . import write_results
+from . import run_child, write_results
 
 # case -> (setup, keys, resolution key, (small, large) resolutions, field on)
 CASES = {
@@ -110,12 +108,7 @@ def measure(case: str, resolution: int, steps: int, chunks: int) -> dict:
 def _one(case, resolution, steps, chunks):
     cmd = [sys.executable, "-m", "benchmarks.footprint", "--one", case, str(resolution), "--steps", str(steps),
            "--chunks", str(chunks)]
-    res = subprocess.run(cmd, capture_output=True, text=True, cwd=Path(__file__).resolve().parent.parent,
-                         env=dict(os.environ))
-    if res.returncode != 0:
-        print(res.stderr[-3000:], file=sys.stderr)
-        raise SystemExit(f"footprint: case {case} at {resolution} failed")
-    return json.loads(res.stdout.strip().splitlines()[-1])
+    return run_child(cmd, f"footprint: case {case} at {resolution}")
 
 
 def main(argv=None):
