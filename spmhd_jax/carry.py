@@ -20,7 +20,7 @@ from .rates import Fluid, Rates
 from .state import State
 
 (OK, NONFINITE, DT_COLLAPSE, NEGATIVE, H_NOT_CONVERGED, NEIGHBOUR_OVERFLOW, NEIGHBOUR_STALE,
- H_EXCEEDS_BOX) = range(8)
+ H_EXCEEDS_BOX, DIVB_RUNAWAY) = range(9)
 STATUS_MESSAGES = {
     OK: "ok",
     NONFINITE: "non-finite value in x, v, u, h, B, psi or a rate",
@@ -32,6 +32,8 @@ STATUS_MESSAGES = {
                      "(raise Config.h_margin or Config.neighbour_skin)",
     H_EXCEEDS_BOX: "smoothing length too large for the periodic box: a new neighbour list "
                    "cannot be built (the search radius reached half a box length; value: max h)",
+    DIVB_RUNAWAY: "mean divergence error h|div B|/|B| exceeded divb_limit (value: the mean; "
+                  "turn on cleaning, raise Params.overclean, or raise the resolution)",
 }
 
 

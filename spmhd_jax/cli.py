@@ -36,7 +36,7 @@ import numpy as np
 
 from .carry import SimulationError
 from .devices import MIN_PARTICLES_PER_DEVICE, choose, cores, initialize, to_host, use_cpu_devices, writes
-from .driver import Hook, RunInterrupted, SnapshotWriteError
+from .driver import DIVB_LIMIT, Hook, RunInterrupted, SnapshotWriteError
 
 
 def _parse_sets(pairs):
@@ -178,6 +178,17 @@ class ChunkTimer(Hook):
         return carry
 
 
+def _or_off(kind, auto: bool = False):
+    """An argparse type: ``kind(text)``, or None for 'off' (and 'auto' for 'auto' if ``auto``)."""
+    def parse(text):
+        if text == "off" or (auto and text == "auto"):
+            return None if text == "off" else text
+        return kind(text)
+
+    parse.__name__ = kind.__name__   # argparse names the type in its error message
+    return parse
+
+
 def _positive_time(name, value) -> float:
     if not np.isfinite(value) or value <= 0:
         raise CLIError(f"{name} {value!r}: need a finite time > 0")
@@ -235,11 +246,12 @@ def _check_advancing(args) -> None:
         chunk_steps(None, 1.0, args.diagnostics_every)
 
 
-def confirm_long_run(scene, t_end, yes: bool, dt=None) -> None:
+def confirm_long_run(scene, t_end, yes: bool, dt=None) -> float:
     """The run of ``scene`` to ``t_end`` checked against the available memory and, where
     its estimated time (``sizing.estimate_run``; ``dt``: the carry's next Δt where known)
     exceeds ``sizing.LONG_RUN_S``, confirmed: asked on a terminal unless ``yes``, refused
-    in one line (CLIError) without a terminal or on several processes unless ``yes``."""
+    in one line (CLIError) without a terminal or on several processes unless ``yes``.
+    Returns the estimated seconds."""
     from . import sizing
 
     size = sizing.scene_size(scene)
@@ -249,7 +261,7 @@ def confirm_long_run(scene, t_end, yes: bool, dt=None) -> None:
         raise CLIError(str(err)) from None
     est = sizing.estimate_run(scene, t_end, dt)
     if est["seconds"] <= sizing.LONG_RUN_S or yes:
-        return
+        return est["seconds"]
     line = (f"{sizing.count(size.n)} particles ({size.kind}) for about {est['steps']:.3g} steps to t = {t_end:g} would take "
             f"about {sizing.duration(est['seconds'])} (a rough estimate: "
             f"{sizing.NS_PER_PARTICLE_STEP[size.ndim, size.mhd]:.0f} ns per particle-step)")
@@ -265,6 +277,20 @@ def confirm_long_run(scene, t_end, yes: bool, dt=None) -> None:
         answer = ""
     if answer.strip().lower() not in ("y", "yes"):
         raise CLIError("not run: the long run was not confirmed (--yes runs it without asking)")
+    return est["seconds"]
+
+
+# without --checkpoint-every, a run estimated to take longer than CHECKPOINTS_AFTER_S
+# writes a restart snapshot every CHECKPOINT_EVERY_MIN minutes
+CHECKPOINTS_AFTER_S = 300.0
+CHECKPOINT_EVERY_MIN = 10.0
+
+
+def default_checkpoints(args, seconds: float) -> None:
+    """``args.checkpoint_every`` set to ``CHECKPOINT_EVERY_MIN`` where it was not given and
+    the run is estimated at more than ``CHECKPOINTS_AFTER_S``; 'off' (None) turns them off."""
+    if args.checkpoint_every == "auto":
+        args.checkpoint_every = CHECKPOINT_EVERY_MIN if seconds > CHECKPOINTS_AFTER_S else None
 
 
 def _out_dir(path, warn: bool = True) -> Path:
@@ -360,7 +386,7 @@ def _run(args) -> int:
     spec = setups.SETUPS[args.setup]
     if t_end is None:
         t_end = _positive_time("t_end", scene.meta.get("t_end", spec.t_end))
-    confirm_long_run(scene, t_end, args.yes)
+    default_checkpoints(args, confirm_long_run(scene, t_end, args.yes))
     out = _out_dir(args.out)
     return _advance(lambda **kw: driver.run(scene, t_end, **kw), scene, t_end, out,
                     args, output_name(scene, args.setup), args.setup)
@@ -380,7 +406,7 @@ def _restart(args) -> int:
         raise CLIError(str(err)) from None
     if t_end <= float(scene.state.time):
         raise CLIError(f"--t-end {t_end}: the snapshot is at t = {float(scene.state.time)}; need a later time")
-    confirm_long_run(scene, t_end, args.yes, dt=float(carry.dt))
+    default_checkpoints(args, confirm_long_run(scene, t_end, args.yes, dt=float(carry.dt)))
     del carry
     # continued in the snapshot's own folder, its run's snapshots are expected there
     out = _out_dir(snapshot.parent if args.out is None else args.out, warn=args.out is not None)
@@ -433,7 +459,7 @@ class _Parser(argparse.ArgumentParser):
         raise SystemExit(2)
 
 
-def _parser():
+def argument_parser() -> argparse.ArgumentParser:
     from . import __version__
 
     parser = _Parser(prog="spmhd", description="Differentiable SPMHD in JAX")
@@ -451,11 +477,14 @@ def _parser():
         p.add_argument("--diagnostics-every", type=int, default=None, metavar="N",
                        help="steps per chunk, after each of which a history row is taken "
                             "(default: 50, fewer for a short run so that it has about ten rows)")
-        p.add_argument("--checkpoint-every", type=float, default=None, metavar="MIN",
+        p.add_argument("--checkpoint-every", type=_or_off(float, auto=True), default="auto", metavar="MIN",
                        help="write a complete restart snapshot (checkpoint.npz, the one before kept as "
-                            "checkpoint_prev.npz) every MIN minutes of wall-clock time and at the end")
-        p.add_argument("--divb-limit", type=float, default=None, metavar="X",
-                       help="stop when the mean h|div B|/|B| exceeds X (Phantom uses 0.1; default: off)")
+                            "checkpoint_prev.npz) every MIN minutes of wall-clock time and at the end; 'off': "
+                            f"none (default: every {CHECKPOINT_EVERY_MIN:g} for a run estimated at more than "
+                            f"{CHECKPOINTS_AFTER_S / 60:g} minutes)")
+        p.add_argument("--divb-limit", type=_or_off(float), default=DIVB_LIMIT, metavar="X",
+                       help="stop when the mean h|div B|/|B| exceeds X; 'off': never (default: "
+                            f"{DIVB_LIMIT:g}, as Phantom; no check for hydro or the potential forms of B)")
         p.add_argument("--devices", type=int, default=None, metavar="N",
                        help="devices to decompose the run over (default: one CPU device per core, or every "
                             f"GPU, down to {MIN_PARTICLES_PER_DEVICE} particles per device)")
@@ -498,7 +527,7 @@ def main(argv=None):
     with the status and the last good snapshot) or a snapshot that could not be written,
     128 + the signal for a run ended by SIGTERM (143) or SIGINT (130) after writing its
     restart snapshot.  ``--debug`` re-raises instead."""
-    parser = _parser()
+    parser = argument_parser()
     argv = sys.argv[1:] if argv is None else list(argv)
     try:
         args = parser.parse_args(argv)

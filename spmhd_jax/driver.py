@@ -48,9 +48,8 @@ import numpy as np
 
 from . import devices as particle_mesh
 from . import diagnostics, integrate, io, projection
-from .carry import H_EXCEEDS_BOX, NEIGHBOUR_OVERFLOW, NEIGHBOUR_STALE, OK, Carry, SimulationError, make_status
+from .carry import DIVB_RUNAWAY, H_EXCEEDS_BOX, NEIGHBOUR_OVERFLOW, NEIGHBOUR_STALE, OK, Carry, SimulationError, make_status
 from .config import check_params
-from .diagnostics import divb_error
 from .rates import Fluid
 from .scene import Scene
 from .state import State
@@ -105,16 +104,23 @@ class RunInterrupted(KeyboardInterrupt):
         self.path, self.signum, self.carry = None if path is None else str(path), signum, carry
 
 
-class DivergenceError(SimulationError):
-    """The mean ε_divB = h|∇·B|/|B| (``diagnostics.divb_error``) after a chunk exceeded
-    ``limit``; ``last_good`` is the state at the end of the chunk before (written to
-    ``snapshot`` where the run has an ``out_dir``), ``status`` its Status."""
+# Phantom's stability stop: a mean h|div B|/|B| above 0.1 (Tricco, Price & Bate 2016
+# recommend keeping it below 0.01)
+DIVB_LIMIT = 0.1
 
-    def __init__(self, eps_mean: float, limit: float, time_: float, last_good: Carry, snapshot=None):
-        RuntimeError.__init__(self, f"run: mean divB error h|div B|/|B| = {eps_mean:.3g} exceeds divb_limit={limit:g} "
-                                    f"at t={time_:.6g}" + (f"; last good state written to {snapshot}" if snapshot else ""))
-        self.status, self.last_good, self.snapshot = last_good.status, last_good.state, snapshot
-        self.eps_mean, self.limit = eps_mean, limit
+
+class DivergenceError(SimulationError):
+    """A step whose mean ε_divB = h|∇·B|/|B| (``diagnostics.divb_error``) exceeded the
+    run's ``divb_limit`` (Status code ``DIVB_RUNAWAY``, its value the mean); ``last_good``
+    is the state before that step (written to ``snapshot`` where the run has an
+    ``out_dir``)."""
+
+    def __init__(self, status, last_good, snapshot=None, limit: float = DIVB_LIMIT):
+        RuntimeError.__init__(self, f"run: mean divB error h|div B|/|B| = {float(status.value):.3g} exceeds "
+                                    f"divb_limit={limit:g} at step {int(status.step)}, t={float(status.time):.6g}"
+                                    + (f"; last good state written to {snapshot}" if snapshot else ""))
+        self.status, self.last_good, self.snapshot, self.limit = status, last_good, snapshot, limit
+        self.eps_mean = float(status.value)
 
 
 def write_restart(path, carry: Carry, scene: Scene, dt_min: float) -> str:
@@ -420,7 +426,7 @@ def run(scene: Scene, t_end: float, *, chunk_steps=50, max_steps: int = 1_000_00
         dt_min: float | None = None, progress: bool = False, snapshot_times=(), out_dir=None,
         on_chunk=None, initial: Carry | None = None, first_snapshot: int = 0, project_every: int = 0,
         hooks=(), checkpoint_every: float | None = None, checkpoint_dir=None,
-        divb_limit: float | None = None, devices: int | None = None) -> RunResult:
+        divb_limit: float | None = DIVB_LIMIT, devices: int | None = None) -> RunResult:
     """Run ``scene`` to ``t_end`` in jitted chunks of ``chunk_steps`` steps (an int, or a
     function of the prepared Carry giving it, e.g. from its first Δt).
 
@@ -450,9 +456,9 @@ def run(scene: Scene, t_end: float, *, chunk_steps=50, max_steps: int = 1_000_00
     else ``snap_interrupted.npz`` in ``out_dir``) and ``RunInterrupted`` raised; a second
     signal ends the process at once.  A signal during the last chunk lets the run end as
     usual.
-    ``divb_limit``: after each chunk, a mean ε_divB = h|∇·B|/|B| above it stops the run
-    with ``DivergenceError`` (the state after the chunk before written as
-    ``snap_last_good.npz``; the chunks then do not reuse buffers); None: no check; no check
+    ``divb_limit`` (default ``DIVB_LIMIT`` = 0.1, Phantom's): a step after which the mean
+    ε_divB = h|∇·B|/|B| exceeds it is not taken and the run stops with ``DivergenceError``
+    (the state before it written as ``snap_last_good.npz``); None: no check; no check
     either without a field or where B comes from potentials (``Config.potential_field``).
     ``out_dir`` and ``checkpoint_dir`` must be writable and have room for the planned
     snapshots (``snapshot_nbytes`` each), else a ValueError before anything is compiled;
@@ -538,7 +544,7 @@ def _run_on(scene, initial, mesh, t_end, chunk_steps, max_steps, dt_min, progres
     # the chunks reuse the carry's buffers (advance_in_place) unless a hook may keep
     # references to it; they start from a copy, so that nothing the caller holds (the
     # scene's arrays, which prepare's carry may share, or ``initial``) is overwritten
-    donate = on_chunk is None and not any(h.keeps_carry for h in hooks) and divb_limit is None
+    donate = on_chunk is None and not any(h.keeps_carry for h in hooks)
     chunk = integrate.advance_in_place if donate else integrate.advance
     if donate:
         carry = jax.tree.map(jnp.copy, carry)
@@ -577,6 +583,7 @@ def _run_on(scene, initial, mesh, t_end, chunk_steps, max_steps, dt_min, progres
 def _chunks(scene, carry, targets, chain, history, snapshots, checkpoints, signals, chunk, donate, dt_min,
             chunk_steps, divb_limit, out_dir, t_end, t0) -> RunResult:
     """``run``'s loop over the chunks (its arguments checked, its hooks built)."""
+    divb_max = np.inf if divb_limit is None else float(divb_limit)
     for hook in chain:
         hook.init(carry, scene)
 
@@ -591,9 +598,8 @@ def _chunks(scene, carry, targets, chain, history, snapshots, checkpoints, signa
             K = (carry.nl.capacity, jax.tree.structure(carry.nl))
             if K not in programs:
                 programs[K] = integrate.compiled_chunk(chunk, carry, scene.params, target, dt_min, scene.config,
-                                                       chunk_steps)
-            good = carry
-            carry = programs[K](carry, scene.params, target, dt_min)
+                                                       chunk_steps, divb_max)
+            carry = programs[K](carry, scene.params, target, dt_min, divb_max)
             code = int(carry.status.code)
             if code in (NEIGHBOUR_OVERFLOW, NEIGHBOUR_STALE) and retries < 3:
                 retries += 1
@@ -609,16 +615,11 @@ def _chunks(scene, carry, targets, chain, history, snapshots, checkpoints, signa
             if code != OK:
                 for hook in chain:
                     hook.fail(carry, scene)
-                raise SimulationError(carry.status, carry.state.in_id_order(),
-                                      None if snapshots is None else snapshots.last_good)
+                snapshot = None if snapshots is None else snapshots.last_good
+                if code == DIVB_RUNAWAY:
+                    raise DivergenceError(carry.status, carry.state.in_id_order(), snapshot, divb_limit)
+                raise SimulationError(carry.status, carry.state.in_id_order(), snapshot)
             retries = 0
-            if divb_limit is not None:
-                eps = float(jnp.mean(divb_error(carry.state, carry.fluid, carry.rates)))
-                if not eps <= divb_limit:
-                    for hook in chain:
-                        hook.fail(good, scene)
-                    raise DivergenceError(eps, divb_limit, float(carry.state.time), good.in_id_order(),
-                                          None if snapshots is None else snapshots.last_good)
             for hook in chain:
                 carry = hook.after_chunk(carry, scene)
             if signals.signum is not None and float(carry.state.time) < targets[-1]:

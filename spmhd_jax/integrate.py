@@ -45,10 +45,11 @@ import jax
 import jax.numpy as jnp
 
 from . import boundary
-from .carry import (DT_COLLAPSE, H_NOT_CONVERGED, NEGATIVE, NEIGHBOUR_OVERFLOW, NEIGHBOUR_STALE, NONFINITE, OK,
-                    Carry, SimulationError, make_status)
+from .carry import (DIVB_RUNAWAY, DT_COLLAPSE, H_NOT_CONVERGED, NEGATIVE, NEIGHBOUR_OVERFLOW, NEIGHBOUR_STALE,
+                    NONFINITE, OK, Carry, SimulationError, make_status)
 from .config import Config, Params
 from .density import solve_density, step_tolerance
+from .diagnostics import divb_error
 from .neighbours import NeighbourList, NeighbourSearch
 from .ordering import curve_order, permute
 from .physics import mhd, nonideal
@@ -255,8 +256,11 @@ def _finite(a):
     return jnp.isfinite(a) if a.ndim == 1 else jnp.all(jnp.isfinite(a), axis=1)
 
 
-def _check(state: State, fluid: Fluid, rates: Rates, dens, nl, stale, dt, dt_min, step, t_last):
-    """First failed check of a candidate step, as a Status (code OK if none)."""
+def _check(state: State, fluid: Fluid, rates: Rates, dens, nl, stale, dt, dt_min, step, t_last, config: Config,
+           divb_max=jnp.inf):
+    """First failed check of a candidate step, as a Status (code OK if none).  With a
+    field evolved as B or B/ρ, the mean ε_divB = h|∇·B|/|B| (``diagnostics.divb_error``)
+    above ``divb_max`` fails the step (Phantom's stability stop at a mean of 0.1)."""
     bad = ~(_finite(state.x) & _finite(state.v) & _finite(state.u) & _finite(state.h) & _finite(rates.dudt)
             & _finite(rates.dvdt) & _finite(state.B) & _finite(state.psi))
     neg = jnp.minimum(state.u, fluid.rho)
@@ -269,6 +273,9 @@ def _check(state: State, fluid: Fluid, rates: Rates, dens, nl, stale, dt, dt_min
         (jnp.any(neg < 0), NEGATIVE, jnp.argmin(neg), jnp.min(neg)),
         (~(dt >= dt_min), DT_COLLAPSE, -1, dt),
     ]
+    if config.mhd and not config.potential_field:
+        eps = jnp.mean(divb_error(state, fluid, rates))
+        checks.append((eps > divb_max, DIVB_RUNAWAY, -1, eps))
     code, particle, value = jnp.int32(OK), jnp.int32(-1), jnp.float64(0.0)
     for failed, c, p, v in reversed(checks):  # the first entry wins
         code = jnp.where(failed, c, code)
@@ -290,7 +297,7 @@ def start(state: State, params: Params, config: Config, nl: NeighbourList, batch
     if config.potential_field:   # B reconstructed from the potentials
         state = dataclasses.replace(state, B=fluid.B)
     dt = _next_dt(fluid, rates, state.u, config, params)
-    status = _check(state, fluid, rates, dens, nl, stale, dt, 0.0, 0, state.time)
+    status = _check(state, fluid, rates, dens, nl, stale, dt, 0.0, 0, state.time, config)
     return Carry(state=state, fluid=fluid, rates=rates, dt=dt, nl=nl, status=status,
                  n_steps=jnp.asarray(0, jnp.int32), n_builds=jnp.asarray(0, jnp.int32))
 
@@ -301,10 +308,10 @@ def reorder(x, arrays, config: Config):
     return permute(arrays, curve_order(x, config.box))
 
 
-def step(carry: Carry, params: Params, config: Config, t_end, dt_min, batch_axis=None) -> Carry:
+def step(carry: Carry, params: Params, config: Config, t_end, dt_min, batch_axis=None, divb_max=jnp.inf) -> Carry:
     """One KDK step (module docstring) as tree maps over the ``state.Evolved`` variables;
-    a failed step returns the old carry with its Status set (``batch_axis``: see
-    ``locate``).
+    a failed step (``_check``; ``divb_max``: its divergence limit) returns the old carry
+    with its Status set (``batch_axis``: see ``locate``).
 
     With ``Config.particle_order='morton'``, a step whose list must be rebuilt (at the
     drifted positions) first puts its particles in Morton order (``reorder``): the state
@@ -342,7 +349,7 @@ def step(carry: Carry, params: Params, config: Config, t_end, dt_min, batch_axis
         alpha_B=new.alpha_B, B=B_new, psi=new.psi, h=dens.h, time=s.time + dt, potential=potential)
     dt_next = _next_dt(fluid, rates, new_state.u, config, params)
     status = _check(new_state, fluid, rates, dens, nl, stale, dt_next, dt_min,
-                    carry.n_steps + 1, s.time)
+                    carry.n_steps + 1, s.time, config, divb_max)
     new = Carry(state=new_state, fluid=fluid, rates=rates, dt=dt_next, nl=nl, status=status,
                 n_steps=carry.n_steps + 1, n_builds=carry.n_builds + rebuilt.astype(jnp.int32),
                 n_sts=carry.n_sts + n_sub)
@@ -354,8 +361,10 @@ def step(carry: Carry, params: Params, config: Config, t_end, dt_min, batch_axis
 CHECKPOINTS = (False, True, "step", "nested")
 
 
-def _scan_steps(carry, params, config, n_steps, t_end, dt_min, checkpoint, batch_axis=None, observe=None):
-    """``n_steps`` steps by ``lax.scan``; returns (carry, observe(carry) after each step, or None).
+def _scan_steps(carry, params, config, n_steps, t_end, dt_min, checkpoint, batch_axis=None, observe=None,
+                divb_max=jnp.inf):
+    """``n_steps`` steps by ``lax.scan``; returns (carry, observe(carry) after each step, or None)
+    (``divb_max``: ``step``'s).
 
     ``checkpoint`` (reverse-mode memory): False stores every step's residuals (memory
     ∝ n_steps × a step's intermediates); True or "step" stores only each step's input
@@ -368,7 +377,8 @@ def _scan_steps(carry, params, config, n_steps, t_end, dt_min, checkpoint, batch
 
     def body(c, _):
         active = (c.status.code == OK) & (c.state.time < t_end)
-        c = jax.lax.cond(active, lambda c: step(c, params, config, t_end, dt_min, batch_axis), lambda c: c, c)
+        c = jax.lax.cond(active, lambda c: step(c, params, config, t_end, dt_min, batch_axis, divb_max),
+                         lambda c: c, c)
         return c, None if observe is None else observe(c)
 
     if checkpoint:
@@ -390,9 +400,10 @@ def _scan_steps(carry, params, config, n_steps, t_end, dt_min, checkpoint, batch
     return carry, obs
 
 
-def _advance(carry: Carry, params: Params, t_end, dt_min, config: Config, n_steps: int) -> Carry:
-    """Up to ``n_steps`` steps, stopping at ``t_end`` (reached exactly) or at a failed check."""
-    return _scan_steps(carry, params, config, n_steps, t_end, dt_min, checkpoint=False)[0]
+def _advance(carry: Carry, params: Params, t_end, dt_min, config: Config, n_steps: int, divb_max=jnp.inf) -> Carry:
+    """Up to ``n_steps`` steps, stopping at ``t_end`` (reached exactly) or at a failed
+    check (``divb_max``: the divergence limit of ``step``; inf: none)."""
+    return _scan_steps(carry, params, config, n_steps, t_end, dt_min, checkpoint=False, divb_max=divb_max)[0]
 
 
 def distinct_buffers(carry: Carry) -> Carry:
@@ -426,12 +437,13 @@ def _release_free_heap():
     trim(0)
 
 
-def compiled_chunk(chunk, carry: Carry, params: Params, t_end, dt_min, config: Config, n_steps: int):
+def compiled_chunk(chunk, carry: Carry, params: Params, t_end, dt_min, config: Config, n_steps: int,
+                   divb_max=jnp.inf):
     """``chunk`` (``advance`` or ``advance_in_place``) compiled for these arguments'
     shapes and types, the compiler's freed heap then released (``_release_free_heap``).
     JAX keeps the lowering and the executable in memory: a second call with the same
     types compiles nothing."""
-    program = chunk.lower(carry, params, t_end, dt_min, config, n_steps).compile()
+    program = chunk.lower(carry, params, t_end, dt_min, config, n_steps, divb_max).compile()
     _release_free_heap()
     return program
 

@@ -14,7 +14,7 @@ import jax
 import numpy as np
 import pytest
 
-from spmhd_jax import driver, io, setups
+from spmhd_jax import diagnostics, driver, io, setups
 
 
 def _small_sod():
@@ -160,6 +160,41 @@ def test_divergence_guard_stops_with_the_last_good_state(tmp_path):
         driver.run(scene, 0.1, divb_limit=-1.0)
     # off without a field
     driver.run(_small_sod(), 0.01, chunk_steps=5, divb_limit=1e-12)
+
+
+def test_divergence_guard_stops_at_the_step_that_crosses_the_limit(tmp_path):
+    """Without cleaning the 2D Orszag-Tang vortex's mean h|div B|/|B| grows from 2e-3
+    to 1e-2 in about ten steps: the step that takes it above the limit is not taken."""
+    scene = setups.make_scene("orszag-tang", nx=16, ndim=2, cleaning=False)
+    with pytest.raises(driver.DivergenceError, match=r"exceeds divb_limit=0.01 at step") as info:
+        driver.run(scene, 0.1, chunk_steps=4, divb_limit=0.01, out_dir=tmp_path)
+    err = info.value
+    assert err.eps_mean > 0.01
+    _, good, _ = io.restart(err.snapshot)
+    assert int(good.n_steps) == int(err.status.step) - 1 > 2
+    assert float(good.state.time) == float(err.last_good.time) == float(err.status.time)
+    assert 0.005 < float(np.mean(diagnostics.divb_error(good.state, good.fluid, good.rates))) <= 0.01
+
+
+def test_divergence_guard_is_on_by_default_at_phantoms_limit():
+    import inspect
+
+    from spmhd_jax import cli
+
+    assert inspect.signature(driver.run).parameters["divb_limit"].default == driver.DIVB_LIMIT == 0.1
+    parse = lambda *a: cli.argument_parser().parse_args(["run", "orszag-tang", *a])
+    assert parse().divb_limit == 0.1 and parse("--divb-limit", "off").divb_limit is None
+
+
+def test_checkpoints_are_on_by_default_for_a_run_of_more_than_five_minutes():
+    from spmhd_jax import cli
+
+    parse = lambda *a: cli.argument_parser().parse_args(["run", "orszag-tang", *a])
+    for given, seconds, every in ((), 299.0, None), ((), 301.0, 10.0), (("--checkpoint-every", "off"), 1e5, None), \
+                                 (("--checkpoint-every", "2"), 10.0, 2.0):
+        args = parse(*given)
+        cli.default_checkpoints(args, seconds)
+        assert args.checkpoint_every == every, (given, seconds)
 
 
 def test_sigint_writes_an_interrupted_snapshot_and_a_second_signal_is_left_to_the_default(tmp_path):
