@@ -20,12 +20,12 @@ Current loop (``current_loop``), nx = 64 (2048 particles), t = 1 (one crossing):
   lattice rigidly).  Centroid on v t to 1e-16, |B|²-weighted rms radius 0.2102 →
   0.2087.  nx = 128 (slow test) to t_end = 2: 0.9955, 0.9950, 0.9947 at t = 0.44, 0.87,
   2.0 (fit k = 0.0050, p = 0.10): the loss at t ≈ 1 falls from 1.42 % to 0.50 %.
-MHD rotor (``mhd_rotor``), nx = 32 (1308 particles, 316 in the disc), t = 0.05:
-  E_tot changes by -1.6e-3 (-1.9e-4 without the Børve correction, which is not
-  energy conserving), L_z about the centre +1.3 % (the anisotropic magnetic stress
-  does not conserve angular momentum exactly), the disc's own L_z falls to 0.81 L0
-  (magnetic braking), E_mag grows by 3.8 %, max |B_y| within 2 r0 reaches 1.98
-  (B_x = 1.41), ε_divB median 4e-5, max 0.29.
+MHD rotor (``mhd_rotor``, Tóth's taper), nx = 32 (1352 particles, 316 in the disc,
+  56 in the taper), t = 0.05: E_tot changes by -2.2e-3 (the Børve correction is not
+  energy conserving), L_z about the centre -0.09 % (the anisotropic magnetic stress
+  does not conserve angular momentum exactly), the disc's own L_z falls to 0.67 L0
+  (magnetic braking; L0 includes the taper's), E_mag grows by 4.4 %, max |B_y| within
+  2 r0 reaches 2.08 (B_x = 1.41), ε_divB median 7e-5, max 0.17.
 MHD blast (``mhd_blast``), nx = 32 (1536 particles), t = 0.15: E_tot changes by
   -7.4e-4; the strongly over-pressured gas (P > 5 p_out) has sqrt(<x_∥²>/<x_⊥²>) about
   (1, 1) of 1.00, 1.03, 1.14, 1.93, 2.62 at t = 0.012, 0.046, 0.1, 0.13, 0.15 (4.4 at
@@ -251,7 +251,15 @@ def test_rotor_initial_state():
     d = x - 0.5
     r = np.hypot(d[:, 0], d[:, 1])
     disc = np.arange(scene.state.n) < scene.meta["n_disc"]
+    taper = ~disc & (np.arange(scene.state.n) < scene.meta["n_disc"] + scene.meta["n_taper"])
     assert np.all(r[disc] < mhd_rotor.R0) and np.all(r[~disc] >= mhd_rotor.R0)
+    assert np.all(r[taper] < mhd_rotor.R1) and np.all(r[~disc & ~taper] >= mhd_rotor.R1)
+    m = float(scene.state.m[0])
+    assert abs(taper.sum() * m - mhd_rotor.taper_mass(mhd_rotor.R1)) <= 0.5 * m   # Tóth's 1 + 9f, to half a particle
+    s = np.linspace(mhd_rotor.R0, mhd_rotor.R1, 2001)   # the profile's mass-weighted mean radius, 0.10559
+    w = s * s * mhd_rotor.taper_density(s)
+    mean_r = np.sum(w * s) / np.sum(w)
+    assert abs(r[taper].mean() - mean_r) < 0.05 * (mhd_rotor.R1 - mhd_rotor.R0)   # -0.04 (one ring at nx = 32)
     # number density ratio ≈ 10: the disc holds 10 π r0² nx² particles to a few %
     assert abs(disc.sum() / (10 * np.pi * 0.01 * ROTOR_NX ** 2) - 1) < 0.05
     assert np.allclose(np.hypot(v[disc, 0], v[disc, 1]), mhd_rotor.OMEGA * r[disc])
@@ -263,19 +271,19 @@ def test_rotor_initial_state():
 def test_rotor_conservation(rotor_run):
     scene, res, start, end = rotor_run
     assert end["time"] == ROTOR_T
-    assert abs(end["E_tot"] / start["E_tot"] - 1) < 3e-3, (start, end)   # -1.6e-3 (Børve)
-    assert abs(end["L_z"] / start["L_z"] - 1) < 0.03, (start, end)       # +1.3 %
+    assert abs(end["E_tot"] / start["E_tot"] - 1) < 3e-3, (start, end)   # -2.2e-3 (Børve)
+    assert abs(end["L_z"] / start["L_z"] - 1) < 0.03, (start, end)       # -0.09 %
     assert float(np.min(np.asarray(res.state.u))) > 0
 
 
 def test_rotor_winds_the_field_and_brakes_the_disc(rotor_run):
     scene, res, start, end = rotor_run
     assert start["max_By_near"] == 0.0
-    assert end["max_By_near"] > 0.5 * mhd_rotor.B0, end                  # 1.98 (B0 = 1.41)
-    assert end["E_mag"] / start["E_mag"] > 1.02, (start, end)            # 1.038
-    assert 0.5 < end["L_z_disc"] / start["L_z"] < 0.9, (start, end)      # 0.81
+    assert end["max_By_near"] > 0.5 * mhd_rotor.B0, end                  # 2.08 (B0 = 1.41)
+    assert end["E_mag"] / start["E_mag"] > 1.02, (start, end)            # 1.044
+    assert 0.5 < end["L_z_disc"] / start["L_z"] < 0.9, (start, end)      # 0.67
     eps = np.asarray(diagnostics.divb_error(res.state, res.carry.fluid, res.carry.rates))
-    assert np.median(eps) < 1e-3 and eps.max() < 0.6, (np.median(eps), eps.max())   # 4e-5, 0.29
+    assert np.median(eps) < 1e-3 and eps.max() < 0.6, (np.median(eps), eps.max())   # 7e-5, 0.17
 
 
 def test_rotor_figure(rotor_run, tmp_path):
