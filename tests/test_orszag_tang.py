@@ -16,12 +16,14 @@ doubling, so ≈ 5.5 at the review's 512²; 256² takes 24 min for the pair on 2
 cleaning speed matters: overclean = 2 gives a median of 4.6e-3 (ratio 3.5); σ = 0.3 and
 0.1 give 7.6e-3 and 1.4e-2 (σ = 1 is the best of the three, as in Tricco & Price 2012).
 Density at t = 0.5: min 0.10, max 0.48 at 64² (0.50 at 128²), the two dense
-shock fronts crossing the centre as in the review's Fig. 6.
+shock fronts crossing the centre as in the review's Fig. 6.  Against the Athena++ map
+(1024², ``grid_reference``) the cleaned 64² run has a relative L1 of 0.092 in ρ and
+0.209 in B²/2 over the box (docs/validation.md: 128², 256²).
 """
 import numpy as np
 import pytest
 
-from spmhd_jax import driver, setups
+from spmhd_jax import driver, grid_reference, setups
 from spmhd_jax.setups import orszag_tang
 
 
@@ -90,3 +92,12 @@ def test_overcleaning_gives_five_times_lower_divergence_at_256():
     on, off = _run(True, nx=256, overclean=2.0)[2], _run(False, nx=256)[2]
     assert off["eps_divB_median"] > 5.0 * on["eps_divB_median"], (on, off)
     assert on["eps_divB_median"] < off["eps_divB_q25"], (on, off)
+
+
+def test_l1_against_the_athena_map(runs_2d):
+    """The cleaned 64² run against the Athena++ map at t = 0.5: below 1.2 times the
+    measured relative L1 (ρ 0.092, B²/2 0.209)."""
+    scene, result, _ = runs_2d[True]
+    cmp = grid_reference.compare(result, scene)
+    assert cmp["reference"] == "orszag_tang_t0.5.npz" and cmp["region"] == ((0.0, 0.0), (1.0, 1.0))
+    assert cmp["L1"]["rho"] < 1.2 * 0.092 and cmp["L1"]["pmag"] < 1.2 * 0.209, cmp["L1"]
