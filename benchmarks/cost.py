@@ -147,14 +147,14 @@ def measure(kind: str, n: int, layers: int, lattice: str, steps: int, dtype: str
     for _ in range(6):
         # a donated carry may not hold one buffer twice (a list rebuilt or reallocated at
         # state.x can share its buffer): copied as driver.run does before each chunk
-        carry = jax.block_until_ready(compiled(integrate.distinct_buffers(carry), params, t_end, 0.0))   # warm-up chunk
+        carry = jax.block_until_ready(compiled(integrate.distinct_buffers(carry), params, t_end, 0.0, jnp.inf))   # warm-up chunk
         if int(carry.status.code) == NEIGHBOUR_OVERFLOW:
             carry, compiled = reallocated(carry)
             continue
         steps0, builds0 = int(carry.n_steps), int(carry.n_builds)   # carry is donated below
         carry = integrate.distinct_buffers(carry)
         c0, w0 = time.process_time(), time.perf_counter()
-        out = jax.block_until_ready(compiled(carry, params, t_end, 0.0))
+        out = jax.block_until_ready(compiled(carry, params, t_end, 0.0, jnp.inf))
         wall, cpu = time.perf_counter() - w0, time.process_time() - c0
         if int(out.status.code) != NEIGHBOUR_OVERFLOW:
             break
@@ -172,7 +172,7 @@ def measure(kind: str, n: int, layers: int, lattice: str, steps: int, dtype: str
         steps1, builds1 = int(out.n_steps), int(out.n_builds)
         start = jax.block_until_ready(jax.tree.map(jnp.copy, out))
         c0, w0 = time.process_time(), time.perf_counter()
-        nxt = jax.block_until_ready(compiled(start, params, t_end, 0.0))
+        nxt = jax.block_until_ready(compiled(start, params, t_end, 0.0, jnp.inf))
         wall1, cpu1 = time.perf_counter() - w0, time.process_time() - c0
         if int(nxt.status.code) != 0 or int(nxt.n_steps) - steps1 != steps:
             break

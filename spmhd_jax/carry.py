@@ -32,7 +32,7 @@ STATUS_MESSAGES = {
                      "(raise Config.h_margin or Config.neighbour_skin)",
     H_EXCEEDS_BOX: "smoothing length too large for the periodic box: a new neighbour list "
                    "cannot be built (the search radius reached half a box length; value: max h)",
-    DIVB_RUNAWAY: "mean divergence error h|div B|/|B| exceeded divb_limit (value: the mean; "
+    DIVB_RUNAWAY: "mean divergence error h|div B|/|B| (weighted by |B|²) exceeded divb_limit (value: the mean; "
                   "turn on cleaning, raise Params.overclean, or raise the resolution)",
 }
 

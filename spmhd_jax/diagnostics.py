@@ -5,6 +5,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .physics.mhd import divergence_error, field_weighted_divergence_error
+
 
 def kinetic_energy(state):
     """E_kin = Σ_a ½ m_a |v_a|²."""
@@ -77,9 +79,16 @@ def l1_error(x, q, x_ref, q_ref, window=None):
 
 
 def divb_error(state, fluid, rates):
-    """ε_divB = h |∇·B| / |B| per particle (difference estimate; 0 where B = 0)."""
-    Bmag = jnp.sqrt(jnp.sum(state.B * state.B, axis=1))
-    return jnp.where(Bmag > 0, fluid.h * jnp.abs(rates.divB) / jnp.where(Bmag > 0, Bmag, 1.0), 0.0)
+    """ε_divB = h |∇·B| / |B| per particle (difference estimate; 0 where B = 0;
+    ``physics.mhd.divergence_error``)."""
+    return divergence_error(state.B, fluid.h, rates.divB)
+
+
+def field_weighted_divb_error(state, fluid, rates):
+    """The mean ε_divB weighted by each particle's magnetic energy
+    (``physics.mhd.field_weighted_divergence_error``): what the divergence guard of
+    ``driver.run`` compares with its limit."""
+    return field_weighted_divergence_error(state.B, fluid.h, rates.divB, state.m / fluid.rho)
 
 
 def _summary_values(carry, params, config) -> dict:

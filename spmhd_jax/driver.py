@@ -110,13 +110,14 @@ DIVB_LIMIT = 0.1
 
 
 class DivergenceError(SimulationError):
-    """A step whose mean ε_divB = h|∇·B|/|B| (``diagnostics.divb_error``) exceeded the
+    """A step whose mean ε_divB = h|∇·B|/|B| (weighted by the magnetic energy,
+    ``diagnostics.field_weighted_divb_error``) exceeded the
     run's ``divb_limit`` (Status code ``DIVB_RUNAWAY``, its value the mean); ``last_good``
     is the state before that step (written to ``snapshot`` where the run has an
     ``out_dir``)."""
 
     def __init__(self, status, last_good, snapshot=None, limit: float = DIVB_LIMIT):
-        RuntimeError.__init__(self, f"run: mean divB error h|div B|/|B| = {float(status.value):.3g} exceeds "
+        RuntimeError.__init__(self, f"run: mean divB error h|div B|/|B| (weighted by |B|^2) = {float(status.value):.3g} exceeds "
                                     f"divb_limit={limit:g} at step {int(status.step)}, t={float(status.time):.6g}"
                                     + (f"; last good state written to {snapshot}" if snapshot else ""))
         self.status, self.last_good, self.snapshot, self.limit = status, last_good, snapshot, limit
@@ -457,7 +458,8 @@ def run(scene: Scene, t_end: float, *, chunk_steps=50, max_steps: int = 1_000_00
     signal ends the process at once.  A signal during the last chunk lets the run end as
     usual.
     ``divb_limit`` (default ``DIVB_LIMIT`` = 0.1, Phantom's): a step after which the mean
-    ε_divB = h|∇·B|/|B| exceeds it is not taken and the run stops with ``DivergenceError``
+    ε_divB = h|∇·B|/|B| (weighted by the magnetic energy,
+    ``diagnostics.field_weighted_divb_error``) exceeds it is not taken and the run stops with ``DivergenceError``
     (the state before it written as ``snap_last_good.npz``); None: no check; no check
     either without a field or where B comes from potentials (``Config.potential_field``).
     ``out_dir`` and ``checkpoint_dir`` must be writable and have room for the planned

@@ -49,7 +49,6 @@ from .carry import (DIVB_RUNAWAY, DT_COLLAPSE, H_NOT_CONVERGED, NEGATIVE, NEIGHB
                     NONFINITE, OK, Carry, SimulationError, make_status)
 from .config import Config, Params
 from .density import solve_density, step_tolerance
-from .diagnostics import divb_error
 from .neighbours import NeighbourList, NeighbourSearch
 from .ordering import curve_order, permute
 from .physics import mhd, nonideal
@@ -259,8 +258,9 @@ def _finite(a):
 def _check(state: State, fluid: Fluid, rates: Rates, dens, nl, stale, dt, dt_min, step, t_last, config: Config,
            divb_max=jnp.inf):
     """First failed check of a candidate step, as a Status (code OK if none).  With a
-    field evolved as B or B/ρ, the mean ε_divB = h|∇·B|/|B| (``diagnostics.divb_error``)
-    above ``divb_max`` fails the step (Phantom's stability stop at a mean of 0.1)."""
+    field evolved as B or B/ρ, a mean ε_divB = h|∇·B|/|B| above ``divb_max`` fails the step
+    (the mean weighted by the magnetic energy, ``mhd.field_weighted_divergence_error``;
+    Phantom's stability stop at a mean of 0.1)."""
     bad = ~(_finite(state.x) & _finite(state.v) & _finite(state.u) & _finite(state.h) & _finite(rates.dudt)
             & _finite(rates.dvdt) & _finite(state.B) & _finite(state.psi))
     neg = jnp.minimum(state.u, fluid.rho)
@@ -274,7 +274,7 @@ def _check(state: State, fluid: Fluid, rates: Rates, dens, nl, stale, dt, dt_min
         (~(dt >= dt_min), DT_COLLAPSE, -1, dt),
     ]
     if config.mhd and not config.potential_field:
-        eps = jnp.mean(divb_error(state, fluid, rates))
+        eps = mhd.field_weighted_divergence_error(state.B, fluid.h, rates.divB, state.m / fluid.rho)
         checks.append((eps > divb_max, DIVB_RUNAWAY, -1, eps))
     code, particle, value = jnp.int32(OK), jnp.int32(-1), jnp.float64(0.0)
     for failed, c, p, v in reversed(checks):  # the first entry wins

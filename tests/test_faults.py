@@ -173,7 +173,7 @@ def test_divergence_guard_stops_at_the_step_that_crosses_the_limit(tmp_path):
     _, good, _ = io.restart(err.snapshot)
     assert int(good.n_steps) == int(err.status.step) - 1 > 2
     assert float(good.state.time) == float(err.last_good.time) == float(err.status.time)
-    assert 0.005 < float(np.mean(diagnostics.divb_error(good.state, good.fluid, good.rates))) <= 0.01
+    assert 0.005 < float(diagnostics.field_weighted_divb_error(good.state, good.fluid, good.rates)) <= 0.01
 
 
 def test_divergence_guard_is_on_by_default_at_phantoms_limit():

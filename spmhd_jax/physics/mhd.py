@@ -169,3 +169,23 @@ class InductionB(_FieldInduction):
     def evolved_rate(sums, inputs):
         rho, om = inputs.fluid.rho, inputs.fluid.omega
         return -sums.T / (om * rho)[:, None], jnp.ones_like(rho)
+
+
+def divergence_error(B, h, divB):
+    """ε_divB = h |∇·B| / |B| per particle (0 where B = 0); ``B`` (N, 3)."""
+    Bmag = jnp.sqrt(jnp.sum(B * B, axis=1))
+    return jnp.where(Bmag > 0, h * jnp.abs(divB) / jnp.where(Bmag > 0, Bmag, 1.0), 0.0)
+
+
+def field_weighted_divergence_error(B, h, divB, vol):
+    """The mean of ε_divB weighted by the magnetic energy of each particle,
+
+        ⟨ε⟩_B = Σ_a V_a |B_a|² ε_a / Σ_a V_a |B_a|² = Σ_a V_a h_a |∇·B|_a |B_a| / Σ_a V_a |B_a|²,
+
+    (V_a = m_a/ρ_a): Phantom's mean ε where |B| is uniform, but a region of round-off
+    field, whose ε is O(100) (h|∇·B| set by the field next to it), carries its own tiny
+    weight; 0 without a field."""
+    B2 = jnp.sum(B * B, axis=1)
+    weight = jnp.sum(vol * B2)
+    return jnp.where(weight > 0, jnp.sum(vol * h * jnp.abs(divB) * jnp.sqrt(B2)) / jnp.where(weight > 0, weight, 1.0),
+                     0.0)
