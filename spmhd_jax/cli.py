@@ -549,10 +549,13 @@ def main(argv=None):
     except RunInterrupted as err:   # SIGTERM or SIGINT: the restart snapshot is written
         print(f"spmhd: {err}", file=sys.stderr)
         return 128 + int(err.signum)
-    except SnapshotWriteError as err:
+    except SnapshotWriteError as err:   # the process ends: the state in memory is lost
         if args.debug:
             raise
-        print(f"spmhd: {err}", file=sys.stderr)
+        why = err.error.strerror or str(err.error)
+        print(f"spmhd: run stopped: writing snapshot {err.path} failed ({why}); the earlier snapshots are intact: "
+              f"free space (or choose another --out), then resume with: spmhd restart {Path(err.path).parent} "
+              "--t-end T", file=sys.stderr)
         return 1
     except (ValueError, OSError) as err:
         if args.debug:

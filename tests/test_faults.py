@@ -346,5 +346,6 @@ def test_a_full_disk_ends_the_cli_run_in_one_line_with_the_snapshot_before(tmp_p
     err = capsys.readouterr().err
     assert rc == 1 and err.count("\n") == 1 and err.startswith("spmhd: "), err
     assert "snap_00001.npz failed (No space left on device)" in err
+    assert f"resume with: spmhd restart {out} --t-end T" in err and "SnapshotWriteError" not in err
     assert sorted(p.name for p in out.iterdir()) == ["snap_00000.npz"]
     assert io.load_snapshot(out / "snap_00000.npz")["time"] == 0.0
