@@ -12,7 +12,9 @@ from __future__ import annotations
 import dataclasses
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
+import numpy as np
 
 from .neighbours import NeighbourList
 from .ordering import id_order, permute
@@ -86,6 +88,20 @@ class Carry(eqx.Module):
         """The carry with its particles in the order of their ids (``State.id``): how
         ``driver.run`` and ``integrate.run_steps`` return it.  Traceable."""
         return self.permuted(id_order(self.state.id))
+
+
+_in_id_order = jax.jit(lambda x: x.in_id_order())
+
+
+def ordered(x):
+    """``x.in_id_order()`` of a Carry or a State, outside a trace: ``x`` itself where its
+    ids already increase (no program runs: the particles were never reordered), else
+    one compiled program for the whole permutation."""
+    if jax.process_count() == 1:
+        ids = np.asarray(x.state.id if isinstance(x, Carry) else x.id)
+        if np.all(ids[1:] > ids[:-1]):
+            return x
+    return _in_id_order(x)
 
 
 class SimulationError(RuntimeError):

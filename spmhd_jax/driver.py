@@ -48,7 +48,8 @@ import numpy as np
 
 from . import devices as particle_mesh
 from . import diagnostics, integrate, io, projection
-from .carry import DIVB_RUNAWAY, H_EXCEEDS_BOX, NEIGHBOUR_OVERFLOW, NEIGHBOUR_STALE, OK, Carry, SimulationError, make_status
+from .carry import (DIVB_RUNAWAY, H_EXCEEDS_BOX, NEIGHBOUR_OVERFLOW, NEIGHBOUR_STALE, OK, Carry, SimulationError,
+                    make_status, ordered)
 from .config import check_params
 from .rates import Fluid
 from .scene import Scene
@@ -133,7 +134,7 @@ def write_restart(path, carry: Carry, scene: Scene, dt_min: float) -> str:
     try:
         return io.write_snapshot(path, carry, scene, dt_min)
     except OSError as err:
-        raise SnapshotWriteError(path, carry.in_id_order(), err) from err
+        raise SnapshotWriteError(path, ordered(carry), err) from err
 
 
 class Hook:
@@ -528,6 +529,10 @@ def run(scene: Scene, t_end: float, *, chunk_steps=50, max_steps: int = 1_000_00
                        divb_limit)
 
 
+# every leaf copied, in one program
+_copied = jax.jit(lambda carry: jax.tree.map(jnp.copy, carry))
+
+
 def _run_on(scene, initial, mesh, t_end, chunk_steps, max_steps, dt_min, progress, snapshot_times, out_dir,
             on_chunk, first_snapshot, project_every, hooks, checkpoint_every, checkpoint_dir, divb_limit):
     """``run`` after its checks, on the particle mesh ``mesh`` (None: one device)."""
@@ -549,7 +554,7 @@ def _run_on(scene, initial, mesh, t_end, chunk_steps, max_steps, dt_min, progres
     donate = on_chunk is None and not any(h.keeps_carry for h in hooks)
     chunk = integrate.advance_in_place if donate else integrate.advance
     if donate:
-        carry = jax.tree.map(jnp.copy, carry)
+        carry = _copied(carry)
     if dt_min is None:
         dt_min = 1e-10 * float(carry.dt)
     # targets in the state's precision: a float32 run must be able to reach them exactly
@@ -619,8 +624,8 @@ def _chunks(scene, carry, targets, chain, history, snapshots, checkpoints, signa
                     hook.fail(carry, scene)
                 snapshot = None if snapshots is None else snapshots.last_good
                 if code == DIVB_RUNAWAY:
-                    raise DivergenceError(carry.status, carry.state.in_id_order(), snapshot, divb_limit)
-                raise SimulationError(carry.status, carry.state.in_id_order(), snapshot)
+                    raise DivergenceError(carry.status, ordered(carry.state), snapshot, divb_limit)
+                raise SimulationError(carry.status, ordered(carry.state), snapshot)
             retries = 0
             for hook in chain:
                 carry = hook.after_chunk(carry, scene)
@@ -631,10 +636,10 @@ def _chunks(scene, carry, targets, chain, history, snapshots, checkpoints, signa
                     path = write_restart(io.snapshot_path(out_dir, "interrupted"), carry, scene, dt_min)
                 else:
                     path = None
-                raise RunInterrupted(path, signals.signum, carry.in_id_order(), t_end)
+                raise RunInterrupted(path, signals.signum, ordered(carry), t_end)
     for hook in chain:
         hook.close(carry, scene)
-    return RunResult(carry=carry.in_id_order(), history=history.rows, wall_time=time.perf_counter() - t0,
+    return RunResult(carry=ordered(carry), history=history.rows, wall_time=time.perf_counter() - t0,
                      snapshots=[] if snapshots is None else snapshots.paths)
 
 
