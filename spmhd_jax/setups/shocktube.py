@@ -204,12 +204,14 @@ def _default_layers(sL: float, sR: float, even: bool, n_min: int = 6) -> int:
     return best[1]
 
 
-def _min_rows(f_t: float, even: bool) -> int:
+def _min_rows(f_t: float, even: bool, width: float = 5.0) -> int:
     """Fewest default rows of the coarser lattice across a transverse axis: 6, and at
-    least 5 of its nearest-neighbour distances ``a`` (rows ``f_t a`` apart), so that
-    a kernel of ``h ~ hfact (m/rho)^(1/ndim)`` fits the periodic width with room for
-    the neighbour search's skin; even when the lattice needs it."""
-    n = max(6, int(np.ceil(5.0 / f_t - 1e-12)))
+    least ``width`` of its nearest-neighbour distances ``a`` (rows ``f_t a`` apart), so
+    that a kernel of ``h ~ hfact (m/rho)^(1/ndim)`` fits the periodic width with room for
+    the neighbour search's skin (5; more with fixed boundaries, whose outermost particles
+    see half a kernel of neighbours and take an h up to 2^(1/ndim) larger); even when the
+    lattice needs it."""
+    n = max(6, int(np.ceil(width / f_t - 1e-12)))
     return n + (n % 2) if even else n
 
 
@@ -706,7 +708,8 @@ def tube_layout(
     for k in range(1, ndim if row_step == 0 else 1):
         ev = even_t[k - 1]
         if layers is None:
-            nL = _default_layers(sL[k], sR_nom[k], ev, _min_rows(f_t[k - 1], ev))
+            width = 5.0 * 2.0 ** (1.0 / ndim) if fixed else 5.0
+            nL = _default_layers(sL[k], sR_nom[k], ev, _min_rows(f_t[k - 1], ev, width))
         else:
             nL = layers[k - 1]
             if ev and nL % 2:
