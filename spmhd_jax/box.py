@@ -62,6 +62,35 @@ class Box:
         per = jnp.asarray(self.periodic)
         return jnp.where(per, dx - L * jnp.round(dx / L), dx)
 
+    def images(self, x, reach):
+        """Periodic images of the points ``x`` (numpy, (N, ndim)) that fall within ``reach``
+        (a length) of the box: along each periodic axis in turn, copies shifted by the
+        multiples of the box length that land in ``[lo - reach, hi + reach)``, so that
+        corners are covered.  Returns ``(positions (M, ndim), index (M,))``: image ``m``
+        is a copy of point ``index[m]``.  No images along open axes; ``reach`` = 0: none."""
+        x = np.asarray(x, dtype=np.float64)
+        if x.ndim != 2 or x.shape[1] != self.ndim:
+            raise ValueError(f"Box.images: x has shape {x.shape}; expected (N, {self.ndim})")
+        reach = float(reach)
+        if not np.isfinite(reach) or reach < 0:
+            raise ValueError(f"Box.images: reach={reach!r}; need a finite length >= 0")
+        pos, index = x, np.arange(len(x))
+        new_pos, new_index = [np.empty((0, self.ndim))], [np.empty(0, dtype=index.dtype)]
+        for k in range(self.ndim):
+            if not self.periodic[k] or reach == 0:
+                continue
+            L = self.hi[k] - self.lo[k]
+            every = np.concatenate([pos] + new_pos[1:]), np.concatenate([index] + new_index[1:])
+            for s in range(1, int(np.ceil(reach / L)) + 1):
+                for shift in (s * L, -s * L):
+                    moved = every[0][:, k] + shift
+                    sel = (moved >= self.lo[k] - reach) & (moved < self.hi[k] + reach)
+                    p = every[0][sel].copy()
+                    p[:, k] = moved[sel]
+                    new_pos.append(p)
+                    new_index.append(every[1][sel])
+        return np.concatenate(new_pos), np.concatenate(new_index)
+
     def wrap(self, x):
         """Positions (..., ndim) mapped back into ``[lo, hi)`` along periodic axes."""
         lo = jnp.asarray(self.lo, dtype=x.dtype)

@@ -278,9 +278,12 @@ def snapshot_arrays(snap, scene=None) -> dict:
     ``time``, ``kernel``, ``hfact``, ``gamma`` and ``box`` (None where unknown), from a
     snapshot dict (``load_snapshot``), a snapshot path, or a RunResult (the plots and the
     sarracen export take any of these).  A RunResult does not carry its Config: pass its
-    ``scene`` for the kernel, h_fact, γ and box."""
+    ``scene`` for the kernel, h_fact, γ and box.  What this function returns is returned
+    unchanged."""
     if isinstance(snap, (str, Path)):
         snap = load_snapshot(snap)
+    if isinstance(snap, dict) and "box" in snap and "meta" not in snap:   # already these arrays
+        return snap
     if hasattr(snap, "carry"):
         c = snap.carry
         s, f = c.state, c.fluid

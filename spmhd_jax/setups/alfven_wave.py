@@ -181,26 +181,33 @@ def wave_fit(result, scene: Scene) -> dict:
 
 
 def figure(result, scene: Scene, path) -> dict:
-    """B_⊥1 and B_⊥2 of the particles against x_∥ (mod 1) with the exact wave."""
-    import matplotlib.pyplot as plt
+    """B_⊥1 and B_⊥2 of the particles against x_∥ (mod 1) with the exact wave; in 2D
+    beside the kernel-interpolated map of B_z = B_⊥2 (diverging, centred on 0)."""
+    from .. import plot
 
     x, t, b1, b2, ex = _profile(result, scene)
     xp = np.mod(ex["x_par"], 1.0)
     xs = np.linspace(0.0, 1.0, 401)
     vA = wave_speed(scene.meta["travelling"])
     A = scene.meta["amplitude"]
-    fig, ax = plt.subplots(figsize=(7, 4))
-    ax.plot(xp, b1, ".", ms=2, color="C0", label=r"SPH $B_{\perp 1}$")
-    ax.plot(xp, b2, ".", ms=2, color="C1", label=r"SPH $B_{\perp 2} = B_z$")
-    ax.plot(xs, A * np.sin(2 * np.pi * (xs - vA * t)), "k-", lw=1, label="exact")
-    ax.plot(xs, A * np.cos(2 * np.pi * (xs - vA * t)), "k--", lw=1)
+    if scene.config.ndim == 2:
+        fig, (axm, ax) = plot.plt.subplots(1, 2, figsize=(12, 4.3), gridspec_kw=dict(width_ratios=[1.2, 1]))
+        plot.map_panels([axm], result, ["Bz"], scene=scene, labels=[rf"$B_{{\perp 2}} = B_z$ [{plot.UNITS}]"],
+                        titles=["out-of-plane field"])
+    else:
+        fig, ax = plot.plt.subplots(figsize=(7, 4.3))
+    ax.plot(xs, A * np.sin(2 * np.pi * (xs - vA * t)), "k-", lw=1, label=r"exact $B_{\perp 1}$")
+    ax.plot(xs, A * np.cos(2 * np.pi * (xs - vA * t)), "k--", lw=1, label=r"exact $B_{\perp 2}$")
+    ax.plot(xp, b1, "o", ms=3, mfc="none", mew=0.8, color="C0", label=r"SPH $B_{\perp 1}$")
+    ax.plot(xp, b2, "s", ms=3, mfc="none", mew=0.8, color="C1", label=r"SPH $B_{\perp 2} = B_z$")
+    ax.set_xlim(0.0, 1.0)
+    ax.set_ylim(-1.25 * A, 1.65 * A)   # room for the legend above the wave
     ax.set_xlabel(r"$x_\parallel$ (mod 1)")
-    ax.set_ylabel(r"$B_\perp$")
-    ax.legend(loc="upper right", fontsize=8)
+    ax.set_ylabel(rf"$B_\perp$ [{plot.UNITS}]")
+    ax.legend(loc="upper center", ncol=4, fontsize=8, handlelength=1.5, columnspacing=1.0)
+    ax.grid(True, alpha=0.3)
+    ax.set_title("transverse field against the exact wave", fontsize=10)
     kind = "travelling" if scene.meta["travelling"] else "standing"
-    ax.set_title(f"circularly polarised Alfvén wave ({kind}, {scene.config.ndim}D, N = {scene.state.n}), "
-                 f"t = {t:.3g}", fontsize=10)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    plot.save(fig, path, f"circularly polarised Alfvén wave ({kind}, {scene.config.ndim}D, N = {scene.state.n}), "
+                         f"t = {t:.3g}")
     return dict(time=t, n_particles=scene.state.n, L1_B_perp1=l1_error(result, scene), **wave_fit(result, scene))

@@ -140,32 +140,27 @@ def decay_fit(times, ratios) -> dict:
 
 
 def figure(result, scene: Scene, path) -> dict:
-    """|B| on the particles at the end time, and E_mag(t)/E_mag(0) from the run history."""
-    import matplotlib.pyplot as plt
+    """Kernel-interpolated |B| at the end time, and E_mag(t)/E_mag(0) over the run from
+    its first history row (the CLI's history starts with the initial state; a history
+    that does not gets the initial state's row first)."""
+    from .. import diagnostics, integrate, plot
 
-    x = np.asarray(result.state.x)
-    B = np.asarray(result.state.B)
     t = float(result.state.time)
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4), gridspec_kw=dict(width_ratios=[2, 1]))
-    sc = axes[0].scatter(x[:, 0], x[:, 1], c=np.sqrt(np.sum(B * B, axis=1)), s=3, cmap="viridis")
-    fig.colorbar(sc, ax=axes[0], label=r"$|B|$")
-    axes[0].set_aspect("equal")
-    axes[0].set_title(f"current loop, N = {scene.state.n}, t = {t:.3g}")
     # E_mag(0) of the initial state as the run sees it (summation density; with potentials
     # the field reconstructed from them, which at low resolution is smoother than the
     # analytic loop and holds less energy: see E_mag_over_continuum)
-    from .. import diagnostics, integrate
-
-    c0 = integrate.prepare(scene)
-    e0 = float(diagnostics.magnetic_energy(c0.state, c0.fluid, scene.params))
+    history, t0 = list(result.history), float(scene.state.time)
+    if history and history[0]["time"] == t0:
+        e0 = float(history[0]["E_mag"])
+    else:
+        c0 = integrate.prepare(scene)
+        e0 = float(diagnostics.magnetic_energy(c0.state, c0.fluid, scene.params))
+        history.insert(0, dict(time=t0, E_mag=e0))
     summary = loop_summary(result.state, result.carry.fluid, scene)
-    t_hist = [0.0] + [h["time"] for h in result.history]
-    e_hist = [1.0] + [h["E_mag"] / e0 for h in result.history]
-    axes[1].plot(t_hist, e_hist, ".-")
-    axes[1].set_xlabel("t")
-    axes[1].set_ylabel(r"$E_{\rm mag}(t) / E_{\rm mag}(0)$")
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    fig, axes = plot.plt.subplots(1, 2, figsize=(12, 4), gridspec_kw=dict(width_ratios=[2.1, 1]))
+    plot.map_panels(axes[:1], result, ["|B|"], scene=scene, cmaps=["magma"], titles=["field strength"])
+    plot.history_panel(axes[1], history, ["E_mag"], labels=[r"$E_{\rm mag}$"], scale=e0,
+                       ylabel=r"$E_{\rm mag}(t) / E_{\rm mag}(0)$", title="magnetic energy")
+    plot.save(fig, path, f"current loop, N = {scene.state.n}, t = {t:.3g}")
     return dict(summary, E_mag_ratio=summary["E_mag"] / e0, E_mag_over_continuum=summary["E_mag"] / E_MAG_CONTINUUM,
                 n_particles=scene.state.n)

@@ -78,20 +78,14 @@ def build(values: dict) -> Scene:
 
 
 def figure(result, scene: Scene, path) -> dict:
-    """∇·B on the particles at the end time, and where its peak went."""
-    import matplotlib.pyplot as plt
+    """Kernel-interpolated ∇·B (the particles' difference estimate) at the end time, on a
+    diverging map centred on 0, and where its peak went."""
+    from .. import plot
 
-    x = np.asarray(result.state.x)
-    divb = np.asarray(result.carry.rates.divB)
     t = float(result.state.time)
-    fig, ax = plt.subplots(figsize=(6, 5))
-    sc = ax.scatter(x[:, 0], x[:, 1], c=divb, s=6, cmap="RdBu_r")
-    fig.colorbar(sc, label=r"$\nabla\cdot B$")
-    ax.set_aspect("equal")
-    ax.set_title(f"divergence advection ({scene.config.divb_form} form), t = {t:.3g}")
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    fig, ax = plot.plt.subplots(figsize=(6, 5))
+    plot.map_panels([ax], result, ["divB"], scene=scene)
+    plot.save(fig, path, f"divergence advection ({scene.config.divb_form} form), N = {scene.state.n}, t = {t:.3g}")
     return peak_summary(result, scene)
 
 

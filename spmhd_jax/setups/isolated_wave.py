@@ -166,11 +166,12 @@ def figure(result, scene: Scene, path) -> dict:
     vx = np.asarray(result.state.v)[:, 0]
     xs = np.linspace(X_LO, X_HI, 2000)
     fig, ax = plt.subplots(figsize=(7, 4))
-    ax.plot(x, vx, ".", ms=2, label="particles")
+    ax.plot(x, vx, ".", ms=3, label="SPH particles")
     ax.plot(xs, exact_vx(xs, t, scene), "k-", lw=1, label="exact (sound wave)")
     vals = scene.meta["values"]
     ax.set_xlabel("x")
-    ax.set_ylabel(r"$v_x$")
+    ax.set_ylabel(r"$v_x$ [code units]")
+    ax.grid(True, alpha=0.3)
     ax.set_title(rf"isolated wave, $\beta$ = {vals['beta']}, $\hat\beta$ = {vals['beta_hat']}"
                  f"{'' if vals['tensile_correction'] else ' (no correction)'}, t = {t:.3g}")
     ax.legend()

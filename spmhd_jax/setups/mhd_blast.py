@@ -99,13 +99,13 @@ def shape_summary(state, fluid, scene: Scene, threshold: float = 5.0) -> dict:
 
 
 def figure(result, scene: Scene, path) -> dict:
-    """Density and magnetic pressure on the particles at the end time."""
-    from .. import plot
+    """Kernel-interpolated density and magnetic pressure B²/2 at the end time."""
+    from .. import io, plot
 
-    x = np.asarray(result.state.x)
-    rho = np.asarray(result.carry.fluid.rho)
-    B = np.asarray(result.state.B)
+    a = io.snapshot_arrays(result, scene)
     t = float(result.state.time)
-    plot.particle_maps(x, [(rho, r"$\rho$", "viridis"), (0.5 * np.sum(B * B, axis=1), r"$B^2/2$", "viridis")], LO, HI,
-                       f"MHD blast, N = {scene.state.n}, t = {t:.3g}", path, figsize=(9, 6))
+    fig, axes = plot.plt.subplots(1, 2, figsize=(9, 5.6))
+    plot.map_panels(axes, a, ["rho", 0.5 * np.sum(a["B"] ** 2, axis=1)],
+                    labels=[None, rf"$B^2/2$ [{plot.UNITS}]"], titles=["density", "magnetic pressure"])
+    plot.save(fig, path, f"MHD blast wave, N = {scene.state.n}, t = {t:.3g}")
     return dict(shape_summary(result.state, result.carry.fluid, scene), n_particles=scene.state.n)

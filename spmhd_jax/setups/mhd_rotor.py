@@ -139,13 +139,11 @@ def rotor_summary(state, fluid, params, scene: Scene) -> dict:
 
 
 def figure(result, scene: Scene, path) -> dict:
-    """Density and B_y on the particles at the end time."""
+    """Kernel-interpolated density and B_y at the end time."""
     from .. import plot
 
-    x = np.asarray(result.state.x)
-    rho = np.asarray(result.carry.fluid.rho)
-    B = np.asarray(result.state.B)
     t = float(result.state.time)
-    plot.particle_maps(x, [(rho, r"$\rho$", "viridis"), (B[:, 1], r"$B_y$", "RdBu_r")], (0, 0), (1, 1),
-                       f"MHD rotor, N = {scene.state.n}, t = {t:.3g}", path, figsize=(11, 5))
+    fig, axes = plot.plt.subplots(1, 2, figsize=(11, 4.6))
+    plot.map_panels(axes, result, ["rho", "By"], scene=scene, titles=["density", "field component $B_y$"])
+    plot.save(fig, path, f"MHD rotor, N = {scene.state.n}, t = {t:.3g}")
     return dict(rotor_summary(result.state, result.carry.fluid, scene.params, scene), n_particles=scene.state.n)

@@ -95,53 +95,35 @@ def build(values: dict) -> Scene:
     return Scene(state, config, params, meta=dict(setup="orszag-tang", values=dict(values), t_end=T_END, dx=dx))
 
 
-def density_map(ax, result, scene: Scene):
-    """Particles coloured by ρ (in 3D the middle layer only)."""
-    x = np.asarray(result.state.x)
-    rho = np.asarray(result.fluid.rho)
-    sel = np.ones(len(x), bool)
-    if x.shape[1] == 3:
-        zmid = 0.5 * (scene.config.box.lo[2] + scene.config.box.hi[2])
-        sel = np.abs(x[:, 2] - zmid) <= 0.5 * scene.meta["dx"]
-    size = max(0.5, 2.0e4 / max(sel.sum(), 1))
-    sc = ax.scatter(x[sel, 0], x[sel, 1], c=rho[sel], s=size, cmap="inferno", linewidths=0)
-    ax.set_aspect("equal")
-    ax.set_xlim(0, 1)
-    ax.set_ylim(0, 1)
-    return sc
-
-
 def figure(result, scene: Scene, path) -> dict:
-    """Density at the end time and the ε_divB median/quartiles over the run."""
-    import matplotlib.pyplot as plt
+    """The kernel-interpolated density at the end time (3D: the slice through the middle
+    of the slab) and the ε_divB median and quartiles over the run."""
+    from .. import plot
 
     t = float(result.state.time)
-    fig, (ax, ax2) = plt.subplots(1, 2, figsize=(11, 5))
-    sc = density_map(ax, result, scene)
-    fig.colorbar(sc, ax=ax, label=r"$\rho$")
     vals = scene.meta["values"]
-    ax.set_title(f"Orszag-Tang, {vals['ndim']}D, nx = {vals['nx']}, t = {t:.3g}")
-    hist = result.history
-    if hist:
-        ts = [h["time"] for h in hist]
-        ax2.semilogy(ts, [h["divB_median"] for h in hist], label="median")
-        ax2.fill_between(ts, [h["divB_q25"] for h in hist], [h["divB_q75"] for h in hist], alpha=0.3,
-                         label="25-75 %")
-        ax2.set_xlabel("t")
-        ax2.set_ylabel(r"$h|\nabla\cdot B|/|B|$")
-        ax2.set_title(f"divergence error ({'with' if vals['cleaning'] else 'without'} cleaning)")
-        ax2.legend()
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    if result.history:
+        fig, (ax, ax2) = plot.plt.subplots(1, 2, figsize=(11, 4.6), gridspec_kw=dict(width_ratios=[1.1, 1]))
+    else:
+        fig, ax = plot.plt.subplots(figsize=(6, 4.8))
+    box = scene.config.box
+    where = "" if scene.config.ndim == 2 else f", slice z = {0.5 * (box.lo[2] + box.hi[2]):.3g}"
+    plot.map_panels([ax], result, ["rho"], scene=scene, cmaps=["inferno"], titles=[f"density{where}"])
+    if result.history:
+        plot.history_panel(ax2, result.history, ["divB_median"], labels=["median"], log=True,
+                           band=("divB_q25", "divB_q75", "25–75 %"), ylabel=r"$h|\nabla\cdot B|/|B|$",
+                           title=f"divergence error ({'with' if vals['cleaning'] else 'without'} cleaning)")
+    plot.save(fig, path, f"Orszag-Tang vortex, {scene.config.ndim}D, nx = {vals['nx']}, N = {scene.state.n}, t = {t:.3g}")
     return divb_summary(result)
 
 
 def divb_summary(result) -> dict:
     """ε_divB statistics at the end and averaged over the run's history."""
+    import jax
+
     from .. import diagnostics
 
-    eps = np.asarray(diagnostics.divb_error(result.state, result.fluid, result.carry.rates))
+    eps = np.asarray(jax.jit(diagnostics.divb_error)(result.state, result.fluid, result.carry.rates))   # one compile
     out = dict(time=float(result.state.time), eps_divB_median=float(np.median(eps)),
                eps_divB_q25=float(np.quantile(eps, 0.25)), eps_divB_q75=float(np.quantile(eps, 0.75)),
                eps_divB_mean=float(np.mean(eps)), rho_max=float(np.max(result.fluid.rho)),
