@@ -340,7 +340,7 @@ def _advance(go, scene, t_end, out, args, name, label):
     try:
         result = go(progress=args.progress, snapshot_times=times, out_dir=out, chunk_steps=steps,
                     hooks=[timer, start], checkpoint_every=args.checkpoint_every, divb_limit=args.divb_limit,
-                    devices=n_devices)
+                    devices=n_devices, snapshot_fields=args.snapshot_fields, compress_snapshots=args.compress)
     except SimulationError as err:
         _readable([err.snapshot])
         raise
@@ -433,10 +433,11 @@ def _plot(args) -> int:
             a = io.snapshot_arrays(snap)
             q = plot.field_values(a, args.field)
             fig, ax = plot.plt.subplots(figsize=(6, 4))
-            ax.plot(a["x"][:, 0], q, ".", ms=2)
+            ax.plot(a["x"][:, 0], q, ".", ms=3)
             ax.set_xlabel("x")
-            ax.set_ylabel(plot.FIELD_LABELS.get(args.field, args.field))
+            ax.set_ylabel(plot.field_label(args.field))
             ax.set_title(f"t = {a['time']:.3g}")
+            ax.grid(True, alpha=0.3)
             fig.tight_layout()
             fig.savefig(path, dpi=120)
             plot.plt.close(fig)
@@ -474,6 +475,12 @@ def argument_parser() -> argparse.ArgumentParser:
         p.add_argument("--snapshots", type=int, default=0, help="number of intermediate snapshots, evenly spaced")
         p.add_argument("--snapshot-every", type=float, default=None, metavar="DT",
                        help="an intermediate snapshot every DT of simulated time (instead of --snapshots)")
+        p.add_argument("--snapshot-fields", choices=("full", "minimal"), default="full",
+                       help="what the snapshots at the start and at the snapshot times hold: 'full' (default: "
+                            "restart data included) or 'minimal' (x, v, B, rho, u, h, m, psi: enough to plot, "
+                            "not to restart); snap_final.npz and the checkpoints are always complete")
+        p.add_argument("--compress", action="store_true",
+                       help="write every snapshot zip-compressed (smaller, slower to write)")
         p.add_argument("--diagnostics-every", type=int, default=None, metavar="N",
                        help="steps per chunk, after each of which a history row is taken "
                             "(default: 50, fewer for a short run so that it has about ten rows)")

@@ -123,14 +123,16 @@ class DivergenceError(SimulationError):
         self.eps_mean = float(status.value)
 
 
-def write_restart(path, carry: Carry, scene: Scene, dt_min: float) -> str:
-    """``io.write_snapshot`` with an OSError turned into ``SnapshotWriteError``.  On
+def write_restart(path, carry: Carry, scene: Scene, dt_min: float, fields: str = "full",
+                  compress: bool = False) -> str:
+    """``io.write_snapshot`` (a complete restart snapshot unless ``fields="minimal"``,
+    zip-deflated if ``compress``) with an OSError turned into ``SnapshotWriteError``.  On
     several processes every process gathers the carry and process 0 writes it."""
     carry = particle_mesh.to_host(carry)
     if not particle_mesh.writes():
         return str(path)
     try:
-        return io.write_snapshot(path, carry, scene, dt_min)
+        return io.write_snapshot(path, carry, scene, dt_min, fields=fields, compress=compress)
     except OSError as err:
         raise SnapshotWriteError(path, carry.in_id_order(), err) from err
 
@@ -240,23 +242,27 @@ class Snapshots(Hook):
     ``snap_00000.npz`` at the start if ``at_start``; one numbered from ``first`` on
     (counting the one at the start) after the chunk that reaches each of ``times``;
     ``snap_final.npz`` at the end; ``snap_last_good.npz`` on failure (its path:
-    ``last_good``).  ``paths``: the snapshots written, in order."""
+    ``last_good``).  The numbered ones hold ``fields`` ("full" or "minimal"); the final
+    and last-good ones are always complete restart snapshots; ``compress``: all of them
+    zip-deflated.  ``paths``: the snapshots written, in order."""
 
-    def __init__(self, out_dir, times, first: int, dt_min: float, at_start: bool):
+    def __init__(self, out_dir, times, first: int, dt_min: float, at_start: bool, fields: str = "full",
+                 compress: bool = False):
         self.out_dir, self.times, self.first, self.dt_min, self.at_start = out_dir, list(times), first, dt_min, at_start
+        self.fields, self.compress = fields, compress
         self.paths, self.last_good, self.reached = [], None, 0
 
-    def _write(self, name, carry, scene):
-        return write_restart(io.snapshot_path(self.out_dir, name), carry, scene, self.dt_min)
+    def _write(self, name, carry, scene, fields="full"):
+        return write_restart(io.snapshot_path(self.out_dir, name), carry, scene, self.dt_min, fields, self.compress)
 
     def _at_times(self, carry, scene):
         while self.reached < len(self.times) and float(carry.state.time) >= self.times[self.reached]:
-            self.paths.append(self._write(self.first + len(self.paths), carry, scene))
+            self.paths.append(self._write(self.first + len(self.paths), carry, scene, self.fields))
             self.reached += 1
 
     def init(self, carry, scene):
         if self.at_start:
-            self.paths.append(self._write(0, carry, scene))
+            self.paths.append(self._write(0, carry, scene, self.fields))
         self._at_times(carry, scene)
 
     def after_chunk(self, carry, scene):
@@ -279,15 +285,16 @@ class Checkpoints(Hook):
     at the end.  Each is written complete to ``checkpoint.npz.tmp`` first; then the one
     before becomes ``checkpoint_prev.npz`` and the new one ``checkpoint.npz`` (renames),
     so a complete checkpoint exists at every moment.  The one at the end is not written
-    again where the last chunk's is already at the end.  ``paths``: those written."""
+    again where the last chunk's is already at the end.  ``compress``: zip-deflated.
+    ``paths``: those written."""
 
-    def __init__(self, directory, every: float, dt_min: float):
-        self.directory, self.every, self.dt_min = Path(directory), every, dt_min
+    def __init__(self, directory, every: float, dt_min: float, compress: bool = False):
+        self.directory, self.every, self.dt_min, self.compress = Path(directory), every, dt_min, compress
         self.paths = []
 
     def write(self, carry, scene) -> str:
         final, tmp = self.directory / CHECKPOINT, self.directory / (CHECKPOINT + ".tmp")
-        write_restart(tmp, carry, scene, self.dt_min)
+        write_restart(tmp, carry, scene, self.dt_min, compress=self.compress)
         if particle_mesh.writes():
             try:
                 if final.exists():
@@ -426,7 +433,8 @@ def run(scene: Scene, t_end: float, *, chunk_steps=50, max_steps: int = 1_000_00
         dt_min: float | None = None, progress: bool = False, snapshot_times=(), out_dir=None,
         on_chunk=None, initial: Carry | None = None, first_snapshot: int = 0, project_every: int = 0,
         hooks=(), checkpoint_every: float | None = None, checkpoint_dir=None,
-        divb_limit: float | None = DIVB_LIMIT, devices: int | None = None) -> RunResult:
+        divb_limit: float | None = DIVB_LIMIT, devices: int | None = None, snapshot_fields: str = "full",
+        compress_snapshots: bool = False) -> RunResult:
     """Run ``scene`` to ``t_end`` in jitted chunks of ``chunk_steps`` steps (an int, or a
     function of the prepared Carry giving it, e.g. from its first Δt).
 
@@ -465,6 +473,10 @@ def run(scene: Scene, t_end: float, *, chunk_steps=50, max_steps: int = 1_000_00
     a write that fails during the run raises ``SnapshotWriteError``.
     ``scene.params`` are checked against their declared ranges first
     (``config.check_params``: a one-line ValueError naming the parameter).
+    ``snapshot_fields`` = "minimal": the snapshots at the start and at ``snapshot_times``
+    hold only ``io.MINIMAL_ARRAYS`` (for plots; they cannot be restarted from), the final,
+    last-good, interrupted and checkpoint ones stay complete; ``compress_snapshots``:
+    every snapshot zip-deflated (``io.write_snapshot``).
     ``devices`` = D: the run is decomposed over a particle mesh of the first D of
     ``jax.devices()`` (``spmhd_jax.devices``; the same bits as on one device; the returned
     carry's arrays then live on those devices); None: ``devices.choose`` (every device
@@ -510,6 +522,10 @@ def run(scene: Scene, t_end: float, *, chunk_steps=50, max_steps: int = 1_000_00
         raise ValueError(f"run: divb_limit={divb_limit!r} must be a positive number or None")
     if not scene.config.mhd or scene.config.potential_field:
         divb_limit = None
+    try:
+        io.check_snapshot_options(snapshot_fields, compress_snapshots)
+    except ValueError as err:
+        raise ValueError(f"run: {err}") from None
     size = snapshot_nbytes(scene)
     n_snaps = sum(1 for t in snapshot_times if float(scene.state.time) < float(t) < t_end) + 3
     if out_dir is not None:
@@ -523,11 +539,12 @@ def run(scene: Scene, t_end: float, *, chunk_steps=50, max_steps: int = 1_000_00
     with mesh_context as mesh:
         return _run_on(scene, initial, mesh, t_end, chunk_steps, max_steps, dt_min, progress, snapshot_times,
                        out_dir, on_chunk, first_snapshot, project_every, hooks, checkpoint_every, checkpoint_dir,
-                       divb_limit)
+                       divb_limit, snapshot_fields, compress_snapshots)
 
 
 def _run_on(scene, initial, mesh, t_end, chunk_steps, max_steps, dt_min, progress, snapshot_times, out_dir,
-            on_chunk, first_snapshot, project_every, hooks, checkpoint_every, checkpoint_dir, divb_limit):
+            on_chunk, first_snapshot, project_every, hooks, checkpoint_every, checkpoint_dir, divb_limit,
+            snapshot_fields="full", compress_snapshots=False):
     """``run`` after its checks, on the particle mesh ``mesh`` (None: one device)."""
     t0 = time.perf_counter()
     n = scene.state.n
@@ -566,11 +583,12 @@ def _run_on(scene, initial, mesh, t_end, chunk_steps, max_steps, dt_min, progres
     snapshots = None
     if out_dir is not None:
         snapshots = Snapshots(out_dir, [t for t in targets if t < t_end], first_snapshot, dt_min,
-                              at_start=bool(snapshot_times) and initial is None)
+                              at_start=bool(snapshot_times) and initial is None, fields=snapshot_fields,
+                              compress=compress_snapshots)
         chain.append(snapshots)
     checkpoints = None
     if checkpoint_every is not None:
-        checkpoints = Checkpoints(checkpoint_dir, checkpoint_every, dt_min)
+        checkpoints = Checkpoints(checkpoint_dir, checkpoint_every, dt_min, compress=compress_snapshots)
         chain.append(checkpoints)
     signals = _Signals()
     try:
@@ -626,7 +644,8 @@ def _chunks(scene, carry, targets, chain, history, snapshots, checkpoints, signa
                 if checkpoints is not None:
                     path = checkpoints.paths[-1] if checkpoints.at == int(carry.n_steps) else checkpoints.write(carry, scene)
                 elif out_dir is not None:
-                    path = write_restart(io.snapshot_path(out_dir, "interrupted"), carry, scene, dt_min)
+                    path = write_restart(io.snapshot_path(out_dir, "interrupted"), carry, scene, dt_min,
+                                         compress=snapshots.compress)
                 else:
                     path = None
                 raise RunInterrupted(path, signals.signum, carry.in_id_order(), t_end)

@@ -22,6 +22,15 @@ continues in that order.  ``snapshot_arrays`` (what the plots and the sarracen e
 read) returns them in the order of their ids: particle i is the same particle in every
 snapshot of a run.
 
+Minimal snapshots (``fields="minimal"``, ``spmhd run --snapshot-fields minimal``): only
+``MINIMAL_ARRAYS`` (``x``, ``v``, ``rho``, ``u``, ``h``, ``m``, ``id``, ``time``,
+``version``, and ``B``, ``psi`` where the Config carries them) and ``meta`` with
+``"fields": "minimal"``: enough to plot (``snapshot_arrays`` derives ``P`` from the
+equation of state and the stored u; a full snapshot's ``P`` is that of the last force
+evaluation, at the predicted u, which differs by O(Δt)), not to restart (``restart``
+refuses them).  ``compress=True`` writes
+any snapshot with zip deflate (``np.savez_compressed``); ``load_snapshot`` reads both.
+
 Files are written to a temporary file in the same folder, fsynced, then renamed over
 the target (``os.replace``) and the folder fsynced, so a crash never leaves a
 half-written snapshot under the final name and never damages the previous one.
@@ -59,6 +68,11 @@ READABLE_VERSIONS = (2, 3, 4)
 ARRAYS = ("x", "v", "rho", "u", "P", "h", "m", "alpha")
 # present where the Config carries them (``state.carried_fields``)
 OPTIONAL_ARRAYS = ("B", "psi", "alpha_B", "potential")
+# the arrays of a minimal snapshot (with ``id``, ``time``, ``version``, ``meta``), and its
+# optional ones where the Config carries them
+MINIMAL_ARRAYS = ("x", "v", "rho", "u", "h", "m")
+MINIMAL_OPTIONAL = ("B", "psi")
+SNAPSHOT_FIELDS = ("full", "minimal")
 _FLUID = tuple(Fluid.__dataclass_fields__)   # the restart data follows the Carry's classes
 _RATES = tuple(Rates.__dataclass_fields__)
 _VECTORS = ("v", "B", "potential", "fluid.B", "rates.dvdt", "rates.dwdt")
@@ -99,34 +113,51 @@ def _jsonable(obj):
     return obj
 
 
-def _write_npz(fh, arrays: dict) -> None:
-    np.savez(fh, **arrays)
+def _write_npz(fh, arrays: dict, compress: bool = False) -> None:
+    (np.savez_compressed if compress else np.savez)(fh, **arrays)
 
 
-def write_snapshot(path, carry, scene, dt_min: float = 0.0) -> str:
-    """Write the carry (state, ρ, P and the restart data) atomically to ``path``; returns
-    the path.  ``dt_min`` is the run's collapse threshold, kept for ``restart``."""
+def check_snapshot_options(fields, compress) -> None:
+    """``fields`` one of ``SNAPSHOT_FIELDS`` and ``compress`` a bool, else a one-line ValueError."""
+    if not isinstance(fields, str) or fields not in SNAPSHOT_FIELDS:
+        raise ValueError(f"snapshot fields={fields!r}; choose one of {', '.join(SNAPSHOT_FIELDS)}")
+    if not isinstance(compress, (bool, np.bool_)):
+        raise ValueError(f"snapshot compress={compress!r}; need True or False")
+
+
+def write_snapshot(path, carry, scene, dt_min: float = 0.0, fields: str = "full", compress: bool = False) -> str:
+    """Write the carry atomically to ``path``; returns the path.  ``fields="full"``: the
+    state, ρ, P and the restart data (``dt_min``, the run's collapse threshold, kept for
+    ``restart``); ``"minimal"``: ``MINIMAL_ARRAYS`` (and ``MINIMAL_OPTIONAL`` where
+    carried), for plots only.  ``compress``: zip deflate."""
+    check_snapshot_options(fields, compress)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     s, f = carry.state, carry.fluid
     ids = jnp.arange(s.n, dtype=jnp.int32) if s.id is None else s.id
-    arrays = dict(x=s.x, v=s.v, rho=f.rho, u=s.u, P=f.P, h=s.h, m=s.m, alpha=s.alpha, id=ids, time=s.time,
-                  version=FORMAT_VERSION)
-    arrays |= {k: getattr(s, k) for k in OPTIONAL_ARRAYS if getattr(s, k) is not None}
-    arrays |= {f"fluid.{k}": getattr(carry.fluid, k) for k in _FLUID if getattr(carry.fluid, k) is not None}
-    arrays |= {f"rates.{k}": getattr(carry.rates, k) for k in _RATES if getattr(carry.rates, k) is not None}
-    arrays |= {"dt": carry.dt, "n_steps": carry.n_steps, "n_builds": carry.n_builds,
-               "nl.x_build": carry.nl.x_build, "nl.h_build": carry.nl.h_build,
-               "nl.capacity": carry.nl.capacity}
+    if fields == "minimal":
+        arrays = dict(x=s.x, v=s.v, rho=f.rho, u=s.u, h=s.h, m=s.m, id=ids, time=s.time, version=FORMAT_VERSION)
+        arrays |= {k: getattr(s, k) for k in MINIMAL_OPTIONAL if getattr(s, k) is not None}
+    else:
+        arrays = dict(x=s.x, v=s.v, rho=f.rho, u=s.u, P=f.P, h=s.h, m=s.m, alpha=s.alpha, id=ids, time=s.time,
+                      version=FORMAT_VERSION)
+        arrays |= {k: getattr(s, k) for k in OPTIONAL_ARRAYS if getattr(s, k) is not None}
+        arrays |= {f"fluid.{k}": getattr(carry.fluid, k) for k in _FLUID if getattr(carry.fluid, k) is not None}
+        arrays |= {f"rates.{k}": getattr(carry.rates, k) for k in _RATES if getattr(carry.rates, k) is not None}
+        arrays |= {"dt": carry.dt, "n_steps": carry.n_steps, "n_builds": carry.n_builds,
+                   "nl.x_build": carry.nl.x_build, "nl.h_build": carry.nl.h_build,
+                   "nl.capacity": carry.nl.capacity}
     arrays = {k: np.asarray(v) for k, v in arrays.items()}
     params = {k: float(getattr(scene.params, k)) for k in scene.params.__dataclass_fields__}
     meta = dict(config=config_to_dict(scene.config), params=params, setup=_jsonable(scene.meta),
                 step=int(carry.n_steps), dt_min=float(dt_min))
+    if fields == "minimal":
+        meta["fields"] = "minimal"
     arrays["meta"] = np.asarray(json.dumps(meta))
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".tmp_", suffix=".npz")
     try:
         with os.fdopen(fd, "wb") as fh:
-            _write_npz(fh, arrays)
+            _write_npz(fh, arrays, compress)
             fh.flush()
             os.fsync(fh.fileno())
         os.replace(tmp, path)
@@ -188,10 +219,21 @@ def _check_archive(path) -> None:
                          "match the data)")
 
 
+def _stored_fields(data) -> str:
+    """``meta["fields"]`` of an open .npz (``"full"`` where absent or unreadable: the
+    checks of ``load_snapshot`` then name what is wrong)."""
+    try:
+        meta = json.loads(str(data["meta"])) if "meta" in data.files else {}
+    except Exception:   # damaged or not JSON: reported by load_snapshot's check of meta
+        return "full"
+    return meta.get("fields", "full") if isinstance(meta, dict) else "full"
+
+
 def load_snapshot(path) -> dict:
     """Read and validate a snapshot: the archive's CRC-32s, no field outside
-    ``KNOWN_FIELDS``, the format version, every field of ``ARRAYS`` (and of
-    ``RESTART_ARRAYS`` where any is present) with numbers of its shape (N from ``m``, d
+    ``KNOWN_FIELDS``, the format version, every field of ``ARRAYS`` (of ``MINIMAL_ARRAYS``
+    for a minimal snapshot; and of ``RESTART_ARRAYS`` where any is present) with numbers
+    of its shape (N from ``m``, d
     from ``x``), finite, ``id`` a permutation of 0..N-1, and ``meta`` a JSON object; a
     failure raises a one-line ``ValueError`` naming the field (``FileNotFoundError``
     where there is no file).
@@ -217,11 +259,15 @@ def load_snapshot(path) -> dict:
         if "version" not in data.files:
             raise ValueError(f"snapshot {path}: missing field version (written before format "
                              f"{FORMAT_VERSION}, or not a spmhd-jax snapshot)")
+        minimal = _stored_fields(data) == "minimal"
         restart = any(k in data.files for k in RESTART_ARRAYS)
-        want = ARRAYS + ("time", "meta") + (RESTART_ARRAYS if restart else ())
+        if minimal and restart:
+            raise ValueError(f"snapshot {path}: field meta says a minimal snapshot but it holds restart field(s) "
+                             f"{[k for k in RESTART_ARRAYS if k in data.files]}")
+        want = (MINIMAL_ARRAYS if minimal else ARRAYS) + ("time", "meta") + (RESTART_ARRAYS if restart else ())
         missing = [k for k in want if k not in data.files]
-        want = want + tuple(k for k in ("id",) + OPTIONAL_ARRAYS + (RESTART_FIELDS if restart else ())
-                            if k in data.files)
+        extra = ("id",) + OPTIONAL_ARRAYS + (tuple(k for k in ARRAYS if k not in MINIMAL_ARRAYS) if minimal else ())
+        want = want + tuple(k for k in extra + (RESTART_FIELDS if restart else ()) if k in data.files)
         out = {}
         for k in ("version",) + tuple(k for k in want if k in data.files):
             try:
@@ -274,7 +320,8 @@ def load_snapshot(path) -> dict:
 
 def snapshot_arrays(snap, scene=None) -> dict:
     """Per-particle numpy arrays (x, v, rho, u, h, m, id and where present B, P, psi,
-    alpha, alpha_B, divB) in the order of the particles' ids (particle i has id i), with
+    alpha, alpha_B, divB; P of a minimal snapshot from the equation of state in its
+    meta) in the order of the particles' ids (particle i has id i), with
     ``time``, ``kernel``, ``hfact``, ``gamma`` and ``box`` (None where unknown), from a
     snapshot dict (``load_snapshot``), a snapshot path, or a RunResult (the plots and the
     sarracen export take any of these).  A RunResult does not carry its Config: pass its
@@ -309,6 +356,12 @@ def snapshot_arrays(snap, scene=None) -> dict:
         out["divB"] = np.asarray(snap["rates.divB"])
     out = _in_id_order(out)
     meta = snap.get("meta", {})
+    if "P" not in out:   # a minimal snapshot: P from the equation of state
+        config, params = meta.get("config", {}), meta.get("params", {})
+        if config.get("eos", "adiabatic") == "adiabatic" and "gamma" in params:
+            out["P"] = (float(params["gamma"]) - 1.0) * out["rho"] * out["u"]
+        elif config.get("eos") == "isothermal" and "cs_iso" in params:
+            out["P"] = float(params["cs_iso"]) ** 2 * out["rho"]
     out["time"] = float(snap.get("time", 0.0))
     out["kernel"] = meta.get("config", {}).get("kernel")
     out["hfact"] = meta.get("params", {}).get("hfact")
@@ -339,6 +392,9 @@ def restart(path):
     the last bits of the sums).
     """
     snap = load_snapshot(path)
+    if snap["meta"].get("fields") == "minimal":
+        raise ValueError(f"snapshot {path}: a minimal snapshot (--snapshot-fields minimal) holds no restart data; "
+                         "restart from checkpoint.npz, snap_final.npz or a full snapshot")
     if "dt" not in snap:
         raise ValueError(f"snapshot {path}: no restart data (missing field(s) {list(RESTART_ARRAYS)})")
     meta = snap["meta"]

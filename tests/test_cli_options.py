@@ -136,3 +136,38 @@ def test_checkpoint_every_writes_a_restart_checkpoint(tmp_path):
     assert rc == 0
     snap = io.load_snapshot(tmp_path / "checkpoint.npz")
     assert snap["time"] == pytest.approx(0.02) and "dt" in snap
+
+
+def test_minimal_snapshots_on_request_and_complete_restart_snapshots(tmp_path, capsys):
+    """--snapshot-fields minimal: the intermediate snapshots are minimal (no P, no
+    restart data), snap_final.npz and the checkpoint complete; a minimal one plots,
+    refuses ``spmhd restart`` in one line (exit 2), and the run's folder restarts from
+    its newest complete snapshot.  --compress deflates every snapshot.  Bad values are
+    one-line usage errors (exit 2)."""
+    import zipfile
+
+    from spmhd_jax import io
+
+    assert _run(tmp_path, "--t-end", "0.05", "--snapshots", "1", "--snapshot-fields", "minimal", "--compress",
+                "--checkpoint-every", "1e-9") == 0
+    out = tmp_path / "out"
+    for name in ("snap_00000.npz", "snap_00001.npz"):
+        snap = io.load_snapshot(out / name)
+        assert snap["meta"]["fields"] == "minimal" and "P" not in snap and "dt" not in snap, name
+    for name in ("snap_final.npz", "checkpoint.npz"):
+        assert "dt" in io.load_snapshot(out / name) and io.restart(out / name), name
+    for path in out.glob("*.npz"):
+        with zipfile.ZipFile(path) as archive:
+            assert {i.compress_type for i in archive.infolist()} == {zipfile.ZIP_DEFLATED}, path.name
+    assert cli.main(["plot", str(out / "snap_00001.npz"), "P", "--out", str(tmp_path / "p.png")]) == 0
+    capsys.readouterr()
+    assert cli.main(["restart", str(out / "snap_00001.npz"), "--t-end", "0.1"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "minimal snapshot" in err and "no restart data" in err
+    assert cli.main(["restart", str(out), "--t-end", "0.06"]) == 0
+    assert float(np.load(out / "snap_final.npz")["time"]) == 0.06
+    capsys.readouterr()
+    for bad in (["--snapshot-fields", "small"], ["--snapshot-fields"], ["--compress", "yes"]):
+        assert _run(tmp_path, *bad) == 2, bad
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and err.startswith("spmhd: "), (bad, err)

@@ -70,7 +70,7 @@ def test_failed_write_keeps_the_previous_snapshot(runs, tmp_path, monkeypatch):
     io.write_snapshot(target, full.carry, scene)
     before = target.read_bytes()
 
-    def failing_writer(fh, arrays):
+    def failing_writer(fh, arrays, *options):
         fh.write(b"PK\x03\x04 half a zip file")
         raise OSError("disk full")
 
@@ -154,3 +154,36 @@ def test_restart_needs_restart_data_and_a_valid_file(runs, tmp_path):
     truncated.write_bytes(src.read_bytes()[:1000])
     with pytest.raises(ValueError, match="not a readable .npz file"):
         io.load_snapshot(truncated)
+
+
+def test_minimal_and_compressed_snapshots(runs, tmp_path):
+    """A minimal snapshot holds exactly x, v, rho, u, h, m, id, B, psi (this Config's
+    optional fields), time, version and meta (with fields='minimal'); it loads, gives
+    the plots P from the EOS, P = (γ-1)ρu of the stored u (the full snapshot's P is
+    that of the last force evaluation, at the predicted u: measured within 1.3e-3
+    relative, tolerance 3e-3), and refuses to restart in one line.  A compressed full snapshot is
+    zip-deflated, smaller, and restarts to the same Carry as the plain one."""
+    import zipfile
+
+    scene, carry = io.restart(runs[3] / "full" / "snap_00001.npz")[:2]
+    minimal = io.write_snapshot(tmp_path / "minimal.npz", carry, scene, fields="minimal")
+    with np.load(minimal) as data:
+        assert set(data.files) == {"x", "v", "rho", "u", "h", "m", "id", "B", "psi", "time", "version", "meta"}
+    snap = io.load_snapshot(minimal)
+    assert snap["meta"]["fields"] == "minimal" and "P" not in snap and "dt" not in snap
+    a, full = io.snapshot_arrays(snap), io.snapshot_arrays(runs[3] / "full" / "snap_00001.npz")
+    np.testing.assert_allclose(a["P"], (5 / 3 - 1) * a["rho"] * a["u"], rtol=1e-14)
+    np.testing.assert_allclose(a["P"], full["P"], rtol=3e-3)
+    assert np.array_equal(a["x"], full["x"])
+    with pytest.raises(ValueError, match=r"a minimal snapshot \(--snapshot-fields minimal\) holds no restart data"):
+        io.restart(minimal)
+    plain = io.write_snapshot(tmp_path / "plain.npz", carry, scene)
+    packed = io.write_snapshot(tmp_path / "packed.npz", carry, scene, compress=True)
+    with zipfile.ZipFile(packed) as archive:
+        assert {info.compress_type for info in archive.infolist()} == {zipfile.ZIP_DEFLATED}
+    assert os.path.getsize(packed) < os.path.getsize(plain)
+    assert not _differing_leaves(io.restart(plain)[1], io.restart(packed)[1])
+    for bad, message in ((dict(fields="small"), "snapshot fields='small'; choose one of full, minimal"),
+                         (dict(compress="yes"), "snapshot compress='yes'; need True or False")):
+        with pytest.raises(ValueError, match=message):
+            io.write_snapshot(tmp_path / "bad.npz", carry, scene, **bad)
