@@ -15,6 +15,17 @@ also holds ``hfact``, ``kernel`` (our name), ``time`` and ``gamma``, and the fra
 M6 → QuinticSplineKernel; sarracen has no Wendland C4, so its cubic spline, also of
 radius 2h, stands in with a warning).  μ0 = 1 in both codes' units (magnetic pressure
 B²/2, as in Phantom), so B is exported unchanged.
+
+Periodic boxes.  sarracen knows no periodic box: near a face of one, half of a pixel's
+neighbours would be missing and its renders would darken towards the edges (ρ falls to a
+third at a face without its normalisation, v_y = sin 2πx is off by 0.2 with it).
+``to_sarracen`` therefore appends the periodic images (``Box.images``) of the particles
+within the kernel's support, R h_max, of a periodic face along x or y (not along z: a
+column through the box would count those twice), as rows with the column
+``ghost`` = True (the particles' own rows: False), and puts the box in ``params``
+(``box_lo``, ``box_hi``, ``periodic``); render over the box,
+``sdf.render("rho", xlim=(lo[0], hi[0]), ylim=(lo[1], hi[1]))``, and the map is periodic up
+to its edges.  ``from_sarracen`` drops the ghost rows.
 """
 from __future__ import annotations
 
@@ -22,7 +33,9 @@ import warnings
 
 import numpy as np
 
+from .box import Box
 from .io import snapshot_arrays
+from .kernels import KERNEL_NAMES, get_kernel
 from .state import State, make_state
 
 _AXES = ("x", "y", "z")
@@ -38,24 +51,39 @@ def _sarracen():
     return sarracen
 
 
-def to_sarracen(snap, scene=None, kernel: str | None = None, hfact: float | None = None):
+def to_sarracen(snap, scene=None, kernel: str | None = None, hfact: float | None = None, ghosts: bool = True):
     """A ``sarracen.SarracenDataFrame`` of a snapshot (dict from ``io.load_snapshot``,
     a path, or a RunResult) with the columns and params listed in the module docstring.
 
-    A RunResult does not carry its Config: pass its ``scene`` (for the kernel, h_fact and
-    γ).  ``kernel`` and ``hfact`` override the snapshot's; sarracen needs hfact only to
-    recompute ρ, which is exported anyway.  ``sdf.render('rho')`` then draws sarracen's interpolated map.
+    A RunResult does not carry its Config: pass its ``scene`` (for the kernel, h_fact, γ
+    and box).  ``kernel`` and ``hfact`` override the snapshot's; sarracen needs hfact only
+    to recompute ρ, which is exported anyway.  ``ghosts`` (default True): in a periodic
+    box, the periodic images of the particles within R h_max of a face as extra rows
+    with ``ghost`` = True (module docstring); False: the particles only.
+    ``sdf.render('rho', xlim=..., ylim=...)`` then draws sarracen's interpolated map.
     """
     sarracen = _sarracen()
     a = snapshot_arrays(snap, scene)
     kernel = kernel or a["kernel"] or "m4"
     hfact = hfact if hfact is not None else a["hfact"]
-    from .kernels import KERNEL_NAMES, get_kernel
-
     if kernel not in KERNEL_NAMES:
         raise ValueError(f"to_sarracen: kernel={kernel!r}; allowed {KERNEL_NAMES}")
     hfact = float(get_kernel(kernel).hfact if hfact is None else hfact)
+    if not isinstance(ghosts, (bool, np.bool_)):
+        raise ValueError(f"to_sarracen: ghosts={ghosts!r}; need True or False")
     d = a["x"].shape[1]
+    box = a["box"]
+    n = len(a["m"])
+    index = np.arange(n)
+    x = a["x"]
+    if ghosts and box is not None and any(box.periodic[:2]):
+        # along x and y, the plane sarracen renders by default (images along z would add
+        # to every column through the box)
+        plane = Box(box.lo, box.hi, tuple(p and k < 2 for k, p in enumerate(box.periodic)))
+        image_x, image_index = plane.images(x, get_kernel(kernel).radius * float(np.max(a["h"])))
+        x, index = np.concatenate([x, image_x]), np.concatenate([index, image_index])
+    a = {k: (v[index] if isinstance(v, np.ndarray) and v.shape[:1] == (n,) else v) for k, v in a.items()
+         if k != "x"} | {"x": x}
     cols = {ax: a["x"][:, k] for k, ax in enumerate(_AXES[:d])}
     cols |= {f"v{ax}": a["v"][:, k] for k, ax in enumerate(_AXES)}
     if "B" in a:
@@ -64,6 +92,10 @@ def to_sarracen(snap, scene=None, kernel: str | None = None, hfact: float | None
         if k in a:
             cols[k] = a[k]
     params = dict(hfact=hfact, kernel=kernel, time=a["time"])
+    if box is not None:
+        params |= dict(box_lo=list(box.lo), box_hi=list(box.hi), periodic=list(box.periodic))
+    if len(index) > n:
+        cols["ghost"] = np.arange(len(index)) >= n
     if a["gamma"] is not None:
         params["gamma"] = float(a["gamma"])
     m = a["m"]
@@ -89,10 +121,13 @@ def from_sarracen(sdf, ndim: int | None = None, u=None) -> State:
     (column ``m`` or ``mass``, or ``params['mass']``), and ``u`` (column, or the ``u``
     argument: a scalar or an array).  Optional, zero if absent: ``vx``, ``vy``, ``vz``,
     ``Bx``, ``By``, ``Bz``, ``psi``, ``alpha``, ``alpha_B``; the time is ``params['time']``
-    (0 if absent).  ``ndim`` defaults to the number of position columns present.
+    (0 if absent).  ``ndim`` defaults to the number of position columns present.  The
+    rows with ``ghost`` True (``to_sarracen``'s periodic images) are left out.
     Missing fields raise ValueError naming them.
     """
     columns = set(map(str, sdf.columns))
+    if "ghost" in columns:
+        sdf = sdf[~np.asarray(sdf["ghost"], dtype=bool)]
     params = dict(getattr(sdf, "params", None) or {})
     if ndim is None:
         ndim = 3 if "z" in columns else 2 if "y" in columns else 1

@@ -41,29 +41,57 @@ def snapshot(tmp_path_factory):
 
 def test_round_trip_through_sarracen_and_its_render(snapshot, tmp_path):
     """Columns and params as documented; sarracen renders the t = 0 Orszag-Tang maps
-    (64² pixels on the unit square) which, inside 12 pixels of the edges (sarracen
-    knows no periodic box), match the initial condition: max |ρ - 25/(36π)| measured
-    5.6e-4 (tolerance 1.5e-3), max |v_y - sin 2πx| 0.035 (the kernel smoothing of a
-    16-particle wavelength; tolerance 0.06); back to a State equal to the snapshot's."""
+    (64² pixels on the unit square) which match the initial condition up to the edges
+    of the periodic box (its ghost rows; sarracen's normalisation off): max |ρ -
+    25/(36π)| measured 5.6e-4 (tolerance 1.5e-3), max |v_y - sin 2πx| 0.035 (the kernel
+    smoothing of a 16-particle wavelength; tolerance 0.06); back to a State equal to the
+    snapshot's (the ghost rows left out)."""
     carry, snap = snapshot
     sdf = interop.to_sarracen(snap)
-    assert {"x", "y", "vx", "vy", "vz", "Bx", "By", "Bz", "rho", "P", "u", "h", "psi", "divB"} <= set(sdf.columns)
+    assert {"x", "y", "vx", "vy", "vz", "Bx", "By", "Bz", "rho", "P", "u", "h", "psi", "divB",
+            "ghost"} <= set(sdf.columns)
     assert "z" not in sdf.columns and "m" not in sdf.columns
     assert sdf.params["mass"] == float(snap["m"][0]) and sdf.params["hfact"] == 1.2
     assert sdf.params["kernel"] == "m4" and isinstance(sdf.kernel, sarracen.kernels.CubicSplineKernel)
     xc = (np.arange(64) + 0.5) / 64
     X, _ = np.meshgrid(xc, xc)
-    inner = (slice(12, 52), slice(12, 52))
     fig, axes = plt.subplots(1, 2, figsize=(9, 4))
     for ax, target, exact, tol in ((axes[0], "rho", 25 / (36 * np.pi), 1.5e-3),
                                    (axes[1], "vy", np.sin(2 * np.pi * X), 0.06)):
-        sdf.render(target, ax=ax, x_pixels=64, y_pixels=64, xlim=(0, 1), ylim=(0, 1))
+        sdf.render(target, ax=ax, x_pixels=64, y_pixels=64, xlim=(0, 1), ylim=(0, 1), normalize=False)
         image = np.asarray(ax.images[0].get_array())
         assert image.shape == (64, 64)
-        assert np.max(np.abs(image - exact)[inner]) < tol, target
+        assert np.max(np.abs(image - exact)) < tol, target
     fig.savefig(tmp_path / "sarracen_maps.png")
     plt.close(fig)
     _assert_same_state(interop.from_sarracen(sdf), carry.state)
+
+
+def test_periodic_ghosts_keep_the_edges_of_renders(snapshot):
+    """The ghost rows are the periodic images within 2 h_max of a face (each a shifted
+    copy of a particle; 144 for the 16² Orszag-Tang lattice); without them sarracen's
+    render of ρ falls at the box's edges to a third of the value (measured min 0.074
+    against 0.221; tolerance: below 0.8 ρ0), with them it stays within 1.5e-3 of ρ0."""
+    _, snap = snapshot
+    sdf = interop.to_sarracen(snap)
+    ghost = np.asarray(sdf["ghost"])
+    n = len(snap["m"])
+    assert not ghost[:n].any() and ghost[n:].all() and len(sdf) > n
+    assert sdf.params["box_lo"] == [0.0, 0.0] and sdf.params["box_hi"] == [1.0, 1.0]
+    reach = 2 * float(np.max(snap["h"]))
+    xy = np.stack([np.asarray(sdf["x"]), np.asarray(sdf["y"])], axis=1)[n:]
+    assert np.all((xy > -reach) & (xy < 1 + reach)) and np.any((xy < 0) | (xy > 1), axis=1).all()
+    rho0 = 25 / (36 * np.pi)
+    edges = {}
+    for ghosts in (True, False):
+        frame = interop.to_sarracen(snap, ghosts=ghosts)
+        fig, ax = plt.subplots()
+        frame.render("rho", ax=ax, x_pixels=64, y_pixels=64, xlim=(0, 1), ylim=(0, 1), normalize=False)
+        edges[ghosts] = np.asarray(ax.images[0].get_array())
+        plt.close(fig)
+    assert "ghost" not in interop.to_sarracen(snap, ghosts=False).columns
+    assert np.max(np.abs(edges[True] - rho0)) < 1.5e-3
+    assert edges[False].min() < 0.8 * rho0
 
 
 def test_unequal_masses_go_to_a_column_and_missing_fields_are_named(snapshot):
