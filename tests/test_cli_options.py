@@ -171,3 +171,42 @@ def test_minimal_snapshots_on_request_and_complete_restart_snapshots(tmp_path, c
         assert _run(tmp_path, *bad) == 2, bad
         err = capsys.readouterr().err
         assert err.count("\n") == 1 and err.startswith("spmhd: "), (bad, err)
+
+
+def test_2d_figure_is_an_interpolated_map(tmp_path, monkeypatch):
+    """``spmhd run orszag-tang`` in 2D draws the kernel-interpolated density
+    (``plot.interpolate_grids`` over the whole box, at least 200² pixels, every one
+    positive) and its PNG's map area holds no background: under 1 % of its pixels
+    white (a particle scatter of the 32² vortex left about 73 % of its map white)."""
+    import matplotlib.image
+
+    from spmhd_jax import plot
+
+    seen = {}
+    real_grids, real_save = plot.interpolate_grids, plot.save
+
+    def grids(*a, **kw):
+        images, extent = real_grids(*a, **kw)
+        seen.setdefault("images", []).extend(images)
+        seen["extent"] = extent
+        return images, extent
+
+    def save(fig, path, title=None):
+        real_save(fig, path, title)
+        seen["box"] = fig.axes[0].get_window_extent().transformed(fig.dpi_scale_trans.inverted())
+        seen["size"] = fig.get_size_inches()
+
+    monkeypatch.setattr(plot, "interpolate_grids", grids)
+    monkeypatch.setattr(plot, "save", save)
+    assert cli.main(["run", "orszag-tang", "--set", "ndim=2", "--set", "nx=16", "--t-end", "0.01",
+                     "--out", str(tmp_path)]) == 0
+    (rho,) = seen["images"]
+    assert seen["extent"] == (0.0, 1.0, 0.0, 1.0) and min(rho.shape) >= 200 and rho.min() > 0
+    img = matplotlib.image.imread(tmp_path / "orszag-tang.png")[..., :3]
+    scale = img.shape[1] / seen["size"][0]   # pixels per inch of the PNG
+    b = seen["box"]
+    rows = slice(int(img.shape[0] - b.y1 * scale) + 2, int(img.shape[0] - b.y0 * scale) - 2)
+    cols = slice(int(b.x0 * scale) + 2, int(b.x1 * scale) - 2)
+    area = img[rows, cols]
+    assert area.shape[0] > 200 and area.shape[1] > 200
+    assert np.mean(np.all(area > 0.98, axis=-1)) < 0.01

@@ -98,3 +98,54 @@ def test_convergence_and_cost_plots(tmp_path):
     _nontrivial_png(tmp_path / "cost.png")
     with pytest.raises(ValueError, match="need >= 2 positive"):
         plot.fit_order([1, 2], [0.1, 0.0])
+
+
+def test_periodic_images_cover_faces_and_corners():
+    """Box.images against brute force: every shift by a multiple of the box length
+    (along periodic axes) that lands within ``reach`` of the box, for reach below and
+    above the box length; none along an open axis or for reach 0."""
+    from spmhd_jax.box import Box
+
+    rng = np.random.default_rng(1)
+    box = Box((0.0, -1.0), (1.0, 1.0), (True, True))
+    x = rng.uniform(box.lo, box.hi, size=(50, 2))
+    for reach in (0.15, 1.3):
+        pos, index = box.images(x, reach)
+        m = int(np.ceil(reach / min(box.size)))
+        want = set()
+        for i, p in enumerate(x):
+            for sx in range(-m, m + 1):
+                for sy in range(-m, m + 1):
+                    q = p + np.array([sx * box.size[0], sy * box.size[1]])
+                    if (sx or sy) and np.all(q >= np.array(box.lo) - reach) and np.all(q < np.array(box.hi) + reach):
+                        want.add((i, sx, sy))
+        got = {(int(i), int(round((q[0] - x[i, 0]) / box.size[0])), int(round((q[1] - x[i, 1]) / box.size[1])))
+               for q, i in zip(pos, index)}
+        assert got == want and len(pos) == len(want), reach
+    open_y = Box((0.0, 0.0), (1.0, 1.0), (True, False))
+    pos, index = open_y.images(x % 1.0, 0.2)
+    assert np.array_equal(pos[:, 1], (x % 1.0)[index, 1])
+    assert len(box.images(x, 0.0)[0]) == 0
+    with pytest.raises(ValueError, match="reach=-1.0"):
+        box.images(x, -1.0)
+
+
+def test_signed_fields_on_a_centred_diverging_map_and_history_from_the_start():
+    """map_panels: B_x (signed) on RdBu_r from -max|q| to max|q|, |B| on viridis, one
+    colour bar each labelled in code units; history_panel: the curve starts at the first
+    row, and a first value at round-off (1e-18) leaves the log axis starting at 1e-5
+    (later values 1e-4 … 1e-2) with the value written on the axis."""
+    s = _snapshot((0, 0), (1, 1), 1 / 32)
+    fig, axes = plot.plt.subplots(1, 3)
+    images = plot.map_panels(axes[:2], s, ["Bx", "|B|"], npix=64)
+    bx, bmag = axes[0].images[0], axes[1].images[0]
+    assert bx.get_cmap().name == "RdBu_r" and bx.norm.vmin == -bx.norm.vmax == -np.max(np.abs(images[0]))
+    assert bmag.get_cmap().name == "viridis" and bmag.norm.vmin == images[1].min() > 0
+    labels = [a.get_ylabel() for a in fig.axes[3:]]
+    assert labels == [r"$B_x$ [code units]", r"$|B|$ [code units]"]
+    history = [dict(time=t, eps=e) for t, e in ((0.0, 1e-18), (0.1, 1e-4), (0.2, 1e-3), (0.3, 1e-2))]
+    plot.history_panel(axes[2], history, ["eps"], log=True)
+    line = axes[2].lines[0]
+    assert line.get_xdata()[0] == 0.0 and axes[2].get_xlim()[0] == 0.0
+    assert axes[2].get_ylim()[0] == pytest.approx(1e-5) and "1.0e-18" in axes[2].texts[0].get_text()
+    plot.plt.close(fig)
