@@ -20,8 +20,10 @@ For each kernel (M4, M6, Wendland C4 at their Phantom h_fact) × resolution (4 l
 ``compile_s``), then the full run is timed (``wall_s``, the cost a user pays once the
 step is compiled; the same jitted chunk is reused).  Prints one table, writes
 ``benchmarks/results/tradeoff_<ndim>d.json`` and the log–log Pareto plot
-``benchmarks/results/tradeoff_<ndim>d.png`` (error against wall time, one line per kernel and
-precision; the lower-left envelope is the best buy).
+``benchmarks/results/tradeoff_<ndim>d.png`` (error against wall time: colour the kernel,
+marker the resolution, filled float64 and open float32; the Pareto front, the runs no
+faster run matches within 1 % in error, drawn and labelled: the best buys).
+``--replot benchmarks/results/tradeoff_2d.json`` redraws the plot from a results file.
 """
 from __future__ import annotations
 
@@ -90,29 +92,71 @@ def measure(problem: str, kernel: str, nx: int, dtype: str, ndim: int) -> dict:
                 error=_error(problem, result, scene))
 
 
+TITLES = {"brio-wu": "Brio-Wu shock tube vs reference (t = 0.1)", "alfven": "Alfvén wave vs exact (t = 1)"}
+MARKERS = ("o", "s", "^", "D", "v", "P")
+
+
+def pareto_front(rows, tolerance: float = 0.01) -> list:
+    """The rows no other row beats: none both faster (``wall_s``) and within
+    ``tolerance`` (relative) of its ``error`` or better; sorted by wall time."""
+    front = [r for r in rows if not any(q["wall_s"] < r["wall_s"] and q["error"] <= (1 + tolerance) * r["error"]
+                                       for q in rows)]
+    return sorted(front, key=lambda r: r["wall_s"])
+
+
 def pareto_plot(rows, path):
+    """Error against wall time, log–log, one panel per problem: colour the kernel, marker
+    the resolution (nx), filled float64 and open float32, the Pareto front (``pareto_front``)
+    a grey band through its points, each labelled with its kernel, nx and precision."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.lines import Line2D
+    from matplotlib.ticker import FuncFormatter, LogLocator, NullFormatter
 
-    problems = sorted({r["problem"] for r in rows})
-    fig, axes = plt.subplots(1, len(problems), figsize=(5.5 * len(problems), 4.5), squeeze=False)
+    problems = [p for p in ("alfven", "brio-wu") if any(r["problem"] == p for r in rows)]
+    fig, axes = plt.subplots(1, len(problems), figsize=(6.6 * len(problems), 5.4), squeeze=False)
     colours = dict(zip(KERNELS, ("C0", "C1", "C2")))
+    short = {"m4": "M4", "m6": "M6", "wendland_c4": "WC4"}
     for ax, problem in zip(axes[0], problems):
+        mine = [r for r in rows if r["problem"] == problem]
+        levels = sorted({r["nx"] for r in mine})
+        marker = dict(zip(levels, MARKERS))
+        front = pareto_front(mine)
+        ax.plot([r["wall_s"] for r in front], [r["error"] for r in front], "-", color="0.8", lw=9,
+                solid_capstyle="round", zorder=0)
         for kernel in KERNELS:
-            for dtype, style in (("float64", "o-"), ("float32", "s--")):
-                sel = sorted((r for r in rows if r["problem"] == problem and r["kernel"] == kernel
-                              and r["dtype"] == dtype), key=lambda r: r["nx"])
-                if sel:
-                    ax.loglog([r["wall_s"] for r in sel], [r["error"] for r in sel], style,
-                              color=colours[kernel], mfc="none" if dtype == "float32" else colours[kernel],
-                              label=f"{kernel} {dtype}")
-        ax.set_xlabel("wall time of the run (s, compiled)")
+            for dtype, style in (("float64", "-"), ("float32", "--")):
+                sel = sorted((r for r in mine if r["kernel"] == kernel and r["dtype"] == dtype), key=lambda r: r["nx"])
+                if not sel:
+                    continue
+                ax.plot([r["wall_s"] for r in sel], [r["error"] for r in sel], style, color=colours[kernel], lw=1)
+                for r in sel:
+                    ax.plot(r["wall_s"], r["error"], marker[r["nx"]], ms=7, color=colours[kernel],
+                            mfc=colours[kernel] if dtype == "float64" else "white", mew=1.2)
+        for i, r in enumerate(front):
+            ax.annotate(f"{short[r['kernel']]} {r['nx']}{'' if r['dtype'] == 'float64' else ' f32'}",
+                        (r["wall_s"], r["error"]), textcoords="offset points",
+                        xytext=(-8, -13) if i % 2 else (7, 5), ha="right" if i % 2 else "left", fontsize=7,
+                        color="0.25")
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        for axis in (ax.xaxis, ax.yaxis):
+            axis.set_major_locator(LogLocator(base=10, subs=(1.0, 2.0, 5.0)))
+            axis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:g}"))
+            axis.set_minor_formatter(NullFormatter())
+        ax.set_xlabel("wall time of the compiled run [s]")
         ax.set_ylabel("L1 error")
-        ax.set_title({"brio-wu": "Brio-Wu vs reference (t = 0.1)", "alfven": "Alfvén wave vs exact (t = 1)"}[problem])
-        ax.grid(True, which="both", alpha=0.3)
-        ax.legend(fontsize=7)
+        ax.set_title(TITLES[problem], fontsize=10)
+        ax.grid(True, which="major", alpha=0.3)
+        handles = [Line2D([], [], color=colours[k], lw=1.5, label=short[k] + (" (Wendland C4)" if k == "wendland_c4"
+                                                                               else "")) for k in KERNELS]
+        handles += [Line2D([], [], color="k", ls="-", marker="o", label="float64 (filled)"),
+                    Line2D([], [], color="k", ls="--", marker="o", mfc="white", label="float32 (open)"),
+                    Line2D([], [], color="0.8", lw=9, label="Pareto front")]
+        handles += [Line2D([], [], ls="none", marker=marker[n], color="0.3", label=f"nx = {n}") for n in levels]
+        ax.legend(handles=handles, fontsize=7, loc="upper right", ncol=2, framealpha=0.9)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
@@ -124,7 +168,18 @@ def main(argv=None):
     ap.add_argument("--kernels", nargs="+", choices=KERNELS, default=list(KERNELS))
     ap.add_argument("--dtypes", nargs="+", choices=("float64", "float32"), default=["float64", "float32"])
     ap.add_argument("--ndim", type=int, choices=(1, 2), default=2)
+    ap.add_argument("--replot", default=None, metavar="JSON",
+                    help="redraw the plot from the rows of a results file (no runs); the PNG is written beside it")
     args = ap.parse_args(argv)
+    if args.replot is not None:
+        source = Path(args.replot)
+        try:
+            rows = json.loads(source.read_text())["rows"]
+        except (OSError, ValueError, KeyError) as err:
+            ap.error(f"--replot {source}: not a results file with rows ({err})")
+        pareto_plot(rows, source.with_suffix(".png"))
+        print(f"written {source.with_suffix('.png')}")
+        return 0
     levels = LEVELS[args.ndim]
     rows = []
     print(f"{'problem':>8} {'kernel':>12} {'nx':>5} {'N':>6} {'dtype':>8} {'steps':>6} {'wall s':>8} "

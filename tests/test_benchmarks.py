@@ -5,7 +5,7 @@ import json
 
 import pytest
 
-from benchmarks import cost, mhd_suite, ordering, precision
+from benchmarks import cost, mhd_suite, ordering, precision, tradeoff
 
 
 @pytest.fixture
@@ -70,3 +70,23 @@ def test_ordering_benchmark_table_and_json(results, tmp_path, capsys):
     assert max(res["agreement_with_lattice"].values()) < 1e-10
     locality = res["median_index_distance_of_neighbours"]
     assert locality["curve"] < locality["shuffled"]
+
+
+def test_tradeoff_pareto_front_and_replot(tmp_path, capsys):
+    """pareto_front keeps the runs no faster run matches within 1 % in error (a tie
+    within 1 % goes to the faster run); --replot redraws the plot from a results file
+    alone, and a file without rows is a usage error naming it."""
+    row = lambda kernel, nx, wall, err: dict(problem="alfven", kernel=kernel, nx=nx, dtype="float64", wall_s=wall,
+                                            error=err)
+    rows = [row("m4", 16, 1.0, 0.1), row("m6", 16, 2.0, 0.1005), row("m4", 32, 3.0, 0.05), row("m6", 32, 2.5, 0.2),
+            row("wendland_c4", 32, 4.0, 0.01)]
+    front = tradeoff.pareto_front(rows)
+    assert [(r["kernel"], r["nx"]) for r in front] == [("m4", 16), ("m4", 32), ("wendland_c4", 32)]
+    results = tmp_path / "tradeoff_2d.json"
+    results.write_text(json.dumps(dict(meta={}, rows=rows + [dict(r, problem="brio-wu") for r in rows])))
+    assert tradeoff.main(["--replot", str(results)]) == 0
+    assert (tmp_path / "tradeoff_2d.png").stat().st_size > 20_000
+    (tmp_path / "empty.json").write_text("{}")
+    with pytest.raises(SystemExit) as stop:
+        tradeoff.main(["--replot", str(tmp_path / "empty.json")])
+    assert stop.value.code == 2 and "empty.json: not a results file with rows" in capsys.readouterr().err
