@@ -142,16 +142,20 @@ def _splat(xy, radius, weight, lo, span, nx, ny, values):
     """Σ_b values_b w_b(pixel) over the particles at ``xy`` (M, 2) whose weight is
     non-zero within ``radius`` (M,) of their centre: ``weight(rows, r2)`` gives the kernel
     weights of the particles ``rows`` at squared distances ``r2`` (rows × pixels).  Each
-    particle visits the square of pixels around it (the stencil of its radius), the
-    particles grouped by stencil size; returns (ny·nx, k) sums, one column per value."""
+    particle visits the pixels around it that can lie within its radius (the stencil of
+    that radius in pixels), the particles grouped by stencil size; returns (ny·nx, k)
+    sums, one column per value."""
     dpx = np.array([span[0] / nx, span[1] / ny])
     out = np.zeros((ny * nx, values.shape[1]))
     centre = np.floor((xy - lo) / dpx).astype(np.int64)   # the pixel holding the particle
-    half = np.ceil(radius / dpx.min()).astype(np.int64) + 1
+    half = np.ceil(radius / dpx.min()).astype(np.int64)   # covers the pixel centres within radius
     for k in np.unique(half):
         rows = np.flatnonzero(half == k)
         off = np.arange(-k, k + 1)
         ox, oy = (a.ravel() for a in np.meshgrid(off, off))
+        # a pixel o away is at least max(|o| - 1/2, 0) pixels from the particle, per axis
+        near = np.maximum(np.abs(ox) - 0.5, 0) ** 2 + np.maximum(np.abs(oy) - 0.5, 0) ** 2 <= k * k
+        ox, oy = ox[near], oy[near]
         per_block = max(1, _BLOCK_PAIRS // ox.size)
         for b0 in range(0, rows.size, per_block):
             r = rows[b0:b0 + per_block]
@@ -182,8 +186,8 @@ def interpolate_grids(snap, fields=("rho",), *, scene=None, z=None, column=False
     snapshot's box wrap (the particles' periodic images, ``Box.images``, contribute).
     ``lo``, ``hi``: the (x, y) window (default: the box, or the particles' extent);
     ``npix``: pixels along the longer side.  A field is a name (``field_values``) or a
-    per-particle array.  Each particle visits the pixels of the square around its
-    support; the weights are the kernel's shape function tabulated on 4097 points.
+    per-particle array.  Each particle visits the pixels its support can reach; the
+    weights are the kernel's shape function tabulated on 4097 points.
 
     Returns ``(images, extent)``: a list of (ny, nx) arrays, one per field, and
     (x0, x1, y0, y1).
@@ -377,8 +381,8 @@ def history_panel(ax, history, keys, *, labels=None, ylabel=None, log=False, ban
         first = [row[keys[0]] / scale for row in history[:1]]
         if rest.size and first and first[0] < 0.1 * rest.min():
             ax.set_ylim(bottom=10.0 ** np.floor(np.log10(rest.min()) - 0.5))
-            ax.text(0.02, 0.03, f"t = {t[0]:.3g}: {first[0]:.1e} (round-off, below the axis)",
-                    transform=ax.transAxes, fontsize=8, color="0.3")
+            ax.text(0.98, 0.03, f"t = {t[0]:.3g}: {first[0]:.1e} (round-off, below the axis)",
+                    transform=ax.transAxes, fontsize=8, color="0.3", ha="right")
     ax.set_xlabel("t")
     if ylabel:
         ax.set_ylabel(ylabel)
