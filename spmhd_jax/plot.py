@@ -305,9 +305,9 @@ def draw_map(ax, image, extent, label, *, signed=False, cmap=None, log=False, ti
         norm = LogNorm(vmin=positive.min(), vmax=positive.max()) if positive.size else None
     im = ax.imshow(image, origin="lower", extent=extent, cmap=cmap or "viridis", norm=norm, vmin=vmin, vmax=vmax,
                    aspect="equal", interpolation="nearest")
-    from mpl_toolkits.axes_grid1 import make_axes_locatable
-
-    cax = make_axes_locatable(ax).append_axes("right", size="4%", pad=0.08)   # as tall as the map
+    # beside the map and as tall as it (an inset of the axes follows its aspect; the
+    # layout counts it with the axes)
+    cax = ax.inset_axes([1.03, 0.0, 0.045, 1.0])
     ax.figure.colorbar(im, cax=cax, label=label)
     ax.set_xlabel("x")
     ax.set_ylabel("y")

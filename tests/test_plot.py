@@ -141,7 +141,7 @@ def test_signed_fields_on_a_centred_diverging_map_and_history_from_the_start():
     bx, bmag = axes[0].images[0], axes[1].images[0]
     assert bx.get_cmap().name == "RdBu_r" and bx.norm.vmin == -bx.norm.vmax == -np.max(np.abs(images[0]))
     assert bmag.get_cmap().name == "viridis" and bmag.norm.vmin == images[1].min() > 0
-    labels = [a.get_ylabel() for a in fig.axes[3:]]
+    labels = [a.child_axes[0].get_ylabel() for a in axes[:2]]   # the colour bars
     assert labels == [r"$B_x$ [code units]", r"$|B|$ [code units]"]
     history = [dict(time=t, eps=e) for t, e in ((0.0, 1e-18), (0.1, 1e-4), (0.2, 1e-3), (0.3, 1e-2))]
     plot.history_panel(axes[2], history, ["eps"], log=True)
