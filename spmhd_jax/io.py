@@ -113,8 +113,12 @@ def _jsonable(obj):
     return obj
 
 
-def _write_npz(fh, arrays: dict, compress: bool = False) -> None:
-    (np.savez_compressed if compress else np.savez)(fh, **arrays)
+def _write_npz(fh, arrays: dict) -> None:
+    np.savez(fh, **arrays)
+
+
+def _write_npz_compressed(fh, arrays: dict) -> None:
+    np.savez_compressed(fh, **arrays)
 
 
 def check_snapshot_options(fields, compress) -> None:
@@ -157,7 +161,7 @@ def write_snapshot(path, carry, scene, dt_min: float = 0.0, fields: str = "full"
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".tmp_", suffix=".npz")
     try:
         with os.fdopen(fd, "wb") as fh:
-            _write_npz(fh, arrays, compress)
+            (_write_npz_compressed if compress else _write_npz)(fh, arrays)
             fh.flush()
             os.fsync(fh.fileno())
         os.replace(tmp, path)

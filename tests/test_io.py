@@ -70,7 +70,7 @@ def test_failed_write_keeps_the_previous_snapshot(runs, tmp_path, monkeypatch):
     io.write_snapshot(target, full.carry, scene)
     before = target.read_bytes()
 
-    def failing_writer(fh, arrays, *options):
+    def failing_writer(fh, arrays):
         fh.write(b"PK\x03\x04 half a zip file")
         raise OSError("disk full")
 
