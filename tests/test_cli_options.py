@@ -136,3 +136,77 @@ def test_checkpoint_every_writes_a_restart_checkpoint(tmp_path):
     assert rc == 0
     snap = io.load_snapshot(tmp_path / "checkpoint.npz")
     assert snap["time"] == pytest.approx(0.02) and "dt" in snap
+
+
+def test_minimal_snapshots_on_request_and_complete_restart_snapshots(tmp_path, capsys):
+    """--snapshot-fields minimal: the intermediate snapshots are minimal (no P, no
+    restart data), snap_final.npz and the checkpoint complete; a minimal one plots,
+    refuses ``spmhd restart`` in one line (exit 2), and the run's folder restarts from
+    its newest complete snapshot.  --compress deflates every snapshot.  Bad values are
+    one-line usage errors (exit 2)."""
+    import zipfile
+
+    from spmhd_jax import io
+
+    assert _run(tmp_path, "--t-end", "0.05", "--snapshots", "1", "--snapshot-fields", "minimal", "--compress",
+                "--checkpoint-every", "1e-9") == 0
+    out = tmp_path / "out"
+    for name in ("snap_00000.npz", "snap_00001.npz"):
+        snap = io.load_snapshot(out / name)
+        assert snap["meta"]["fields"] == "minimal" and "P" not in snap and "dt" not in snap, name
+    for name in ("snap_final.npz", "checkpoint.npz"):
+        assert "dt" in io.load_snapshot(out / name) and io.restart(out / name), name
+    for path in out.glob("*.npz"):
+        with zipfile.ZipFile(path) as archive:
+            assert {i.compress_type for i in archive.infolist()} == {zipfile.ZIP_DEFLATED}, path.name
+    assert cli.main(["plot", str(out / "snap_00001.npz"), "P", "--out", str(tmp_path / "p.png")]) == 0
+    capsys.readouterr()
+    assert cli.main(["restart", str(out / "snap_00001.npz"), "--t-end", "0.1"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "minimal snapshot" in err and "no restart data" in err
+    assert cli.main(["restart", str(out), "--t-end", "0.06"]) == 0
+    assert float(np.load(out / "snap_final.npz")["time"]) == 0.06
+    capsys.readouterr()
+    for bad in (["--snapshot-fields", "small"], ["--snapshot-fields"], ["--compress", "yes"]):
+        assert _run(tmp_path, *bad) == 2, bad
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and err.startswith("spmhd: "), (bad, err)
+
+
+def test_2d_figure_is_an_interpolated_map(tmp_path, monkeypatch):
+    """``spmhd run orszag-tang`` in 2D draws the kernel-interpolated density
+    (``plot.interpolate_grids`` over the whole box, at least 200² pixels, every one
+    positive) and its PNG's map area holds no background: under 1 % of its pixels
+    white (a particle scatter of the 32² vortex left about 73 % of its map white)."""
+    import matplotlib.image
+
+    from spmhd_jax import plot
+
+    seen = {}
+    real_grids, real_save = plot.interpolate_grids, plot.save
+
+    def grids(*a, **kw):
+        images, extent = real_grids(*a, **kw)
+        seen.setdefault("images", []).extend(images)
+        seen["extent"] = extent
+        return images, extent
+
+    def save(fig, path, title=None):
+        real_save(fig, path, title)
+        seen["box"] = fig.axes[0].get_window_extent().transformed(fig.dpi_scale_trans.inverted())
+        seen["size"] = fig.get_size_inches()
+
+    monkeypatch.setattr(plot, "interpolate_grids", grids)
+    monkeypatch.setattr(plot, "save", save)
+    assert cli.main(["run", "orszag-tang", "--set", "ndim=2", "--set", "nx=16", "--t-end", "0.01",
+                     "--out", str(tmp_path)]) == 0
+    (rho,) = seen["images"]
+    assert seen["extent"] == (0.0, 1.0, 0.0, 1.0) and min(rho.shape) >= 200 and rho.min() > 0
+    img = matplotlib.image.imread(tmp_path / "orszag-tang.png")[..., :3]
+    scale = img.shape[1] / seen["size"][0]   # pixels per inch of the PNG
+    b = seen["box"]
+    rows = slice(int(img.shape[0] - b.y1 * scale) + 2, int(img.shape[0] - b.y0 * scale) - 2)
+    cols = slice(int(b.x0 * scale) + 2, int(b.x1 * scale) - 2)
+    area = img[rows, cols]
+    assert area.shape[0] > 200 and area.shape[1] > 200
+    assert np.mean(np.all(area > 0.98, axis=-1)) < 0.01
