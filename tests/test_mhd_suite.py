@@ -122,6 +122,18 @@ EXPECTED_FILE = {"brio-wu-gamma2": "brio_wu_gamma2_t0.1.npz", "rj-5a": "brio_wu_
                     for p in ("rj-1a", "rj-1b", "rj-2a", "rj-2b", "rj-3a", "rj-4a", "rj-4b", "rj-4c", "rj-4d")}}
 
 
+@pytest.mark.slow
+def test_brio_wu_in_3d_is_as_accurate_as_in_1d():
+    """nx = 100 with boundary particles along x, the default lattice in 3D (32,000
+    particles, 6 min on 2 cores).  Measured L1(ρ): 1D 1.94e-2, 3D 1.29e-2."""
+    errs = {}
+    for ndim in (1, 3):
+        scene = setups.make_scene("shocktube", preset="brio-wu", nx=100, ndim=ndim, boundary="fixed")
+        result = driver.run(scene, scene.meta["t_end"], chunk_steps=200)
+        errs[ndim] = shocktube_scene.l1_errors(result, scene)["rho"]
+    assert errs[3] < 1.5 * errs[1] and errs[1] < 1.3 * 1.94e-2, errs
+
+
 @pytest.mark.parametrize("preset", sorted(EXPECTED_FILE))
 def test_each_mhd_preset_finds_its_reference(preset):
     """find_reference picks the file of the preset's states, γ and t_end (5A is the γ = 2
