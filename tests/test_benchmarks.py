@@ -70,3 +70,70 @@ def test_ordering_benchmark_table_and_json(results, tmp_path, capsys):
     assert max(res["agreement_with_lattice"].values()) < 1e-10
     locality = res["median_index_distance_of_neighbours"]
     assert locality["curve"] < locality["shuffled"]
+
+
+def test_small_n_parsers_and_ndspmhd_files(tmp_path):
+    """The parts of benchmarks.small_n that need no ndspmhd binary: the two timing parsers,
+    the reader of ndspmhd's dumps (a file written here in its record layout), the input
+    values taken from the spmhd scene and the .shk file."""
+    import numpy as np
+
+    from benchmarks import small_n
+    from spmhd_jax import setups
+
+    out = ("spmhd: shocktube with 900 particles in 1D to t = 0.1\n"
+           "spmhd: 852 steps in 3.5 s: first chunk (50 steps, incl. compiling) 1.11 s; then 802 steps in 1.15 s, "
+           "1598 ns per particle-step\n")
+    row = small_n.parse_spmhd_output(out)
+    assert (row["particles"], row["ndim"], row["steps"], row["first_chunk_steps"], row["rest_steps"]) == \
+        (900, 1, 852, 50, 802)
+    assert (row["run_s"], row["first_chunk_s"], row["rest_s"], row["ns_per_particle_step"]) == (3.5, 1.11, 1.15, 1598)
+    one = small_n.parse_spmhd_output(out.split("; then")[0] + "\n")
+    assert one["steps"] == 852 and one["rest_steps"] is None and one["ns_per_particle_step"] is None
+    with pytest.raises(ValueError, match="first chunk"):
+        small_n.parse_spmhd_output(out.splitlines()[0])
+
+    log = (" t =       0.1000 dtcourant =  2.506E-04\n"
+           "| t =  0.100     | step =      428 | npart =     457 | nghost =     4 |bw_00001.dat\n"
+           " Total cpu time : 1.1175E-01s   Average time per step :     0.0026s\n")
+    nd = small_n.parse_ndspmhd_output(log)
+    assert (nd["steps"], nd["particles"], nd["time"], nd["loop_cpu_s"]) == (428, 457, 0.1, 0.11175)
+    assert nd["ns_per_particle_step"] == pytest.approx(1e9 * 0.11175 / (428 * 457))
+    with pytest.raises(ValueError, match="Total cpu time"):
+        small_n.parse_ndspmhd_output(log.splitlines()[1])
+
+    # a 1D MHD dump: header, then x, v (3), h, rho, u, m, alpha (3), B (3), then an int column
+    n = 5
+    rng = np.random.default_rng(1)
+    cols = [rng.random(n) for _ in range(1 + 3 + 4 + 3 + 3)]
+    head = (np.array([0.1]).tobytes() + np.array([n, n], "<i4").tobytes() + np.array([5 / 3, 1.2]).tobytes()
+            + np.array([1, 3, 24, 2, 2], "<i4").tobytes() + np.array([-0.5, 0.5]).tobytes())
+    recs = [head] + [c.astype("<f8").tobytes() for c in cols] + [np.arange(n, dtype="<i4").tobytes()]
+    dump = tmp_path / "bw_00001.dat"
+    dump.write_bytes(b"".join(np.array([len(r)], "<i4").tobytes() + r + np.array([len(r)], "<i4").tobytes()
+                              for r in recs))
+    d = small_n.read_ndspmhd_dump(dump)
+    assert d["time"] == 0.1 and d["npart"] == n
+    np.testing.assert_array_equal(d["x"], cols[0])
+    np.testing.assert_array_equal(d["v"], np.stack(cols[1:4]))
+    np.testing.assert_array_equal(d["rho"], cols[5])
+    np.testing.assert_array_equal(d["B"], np.stack(cols[11:14]))
+    dump.write_bytes(dump.read_bytes()[:-2])
+    with pytest.raises(ValueError, match="Fortran unformatted"):
+        small_n.read_ndspmhd_dump(dump)
+
+    scene = setups.make_scene("shocktube", preset="brio-wu", nx=40)
+    values = small_n.ndspmhd_settings(scene)
+    assert set(values) == set(small_n.ND_KEYS)
+    assert values["psep"] == pytest.approx(0.5 / 40) and values["gamma"] == pytest.approx(5 / 3)
+    assert values["tmax"] == 0.1 and values["hfact"] == 1.2 and values["idivbzero"] == 2
+    text = small_n.set_input_values("   psep =   0.010    ! spacing\n   tmax = 1.0 ! end\n",
+                                    dict(psep=0.00125, tmax=0.1))
+    assert text == "   psep =   0.00125    ! spacing\n   tmax = 0.1 ! end\n"
+    with pytest.raises(ValueError, match="'gamma'"):
+        small_n.set_input_values(text, dict(gamma=2.0))
+    shk = [list(map(float, line.split())) for line in small_n.shk_file(scene.meta["left"], scene.meta["right"])
+           .splitlines()]
+    assert shk == [[1.0, 0.125], [1.0, 0.1], [0.0, 0.0], [0.0, 0.0], [0.0, 0.0], [0.75], [1.0, -1.0], [0.0, 0.0]]
+    with pytest.raises(ValueError, match="1D tubes"):
+        small_n.ndspmhd_settings(setups.make_scene("shocktube", preset="brio-wu", nx=8, ndim=2))
