@@ -1,6 +1,7 @@
 """A small 1D problem against ndspmhd: the whole process and the step loop, alternated.
 
     python -m benchmarks.small_n --ndspmhd /path/to/1DSPMHD [--preset brio-wu] [--nx 400] [--rounds 8]
+    python -m benchmarks.small_n --profile [--rounds 5]
 
 What it measures, round by round (``--rounds``, at least 8 for the table in
 docs/performance.md), in one process so that both codes see the machine in the same
@@ -30,6 +31,16 @@ records, read here).  The load average (``os.getloadavg``) is recorded before an
 
 Prints the rounds and a table (median and minimum of each figure, and the ratios
 spmhd/ndspmhd) and writes ``benchmarks/results/small_n.json``.
+
+``--profile`` (no ndspmhd needed): where the warm-cache process's time goes.  The same
+run in ``--rounds`` child processes, each with wall and CPU timers around its phases
+(:data:`PROFILER`: the imports of jax, of spmhd_jax and the CLI, and of matplotlib, which
+the figure imports; make_scene; ``integrate.prepare``; building the chunk program; the
+first chunk and the others; the driver's work between chunks; the figure; the rest of the
+CLI) and JAX's compile events attributed to them (tracing, lowering to MLIR, the XLA
+compile or the persistent-cache load, with the programs named), plus the process's
+start-up and exit (the wall time outside the child's own clock).  Prints the medians and
+writes ``benchmarks/results/small_n_profile.json``.
 
 Getting and building ndspmhd (Daniel Price's 1D/2D/3D SPMHD code in Fortran, GPL; built
 outside this repository): clone https://github.com/danieljprice/ndspmhd and
@@ -119,6 +130,85 @@ UNMATCHED = [
     "density: ndspmhd iterates rho and h to tolh, spmhd's Newton solve stops when its last step is below "
     "h_tol^(2/3)",
 ]
+
+
+#: the warm-cache ``spmhd run`` in a child process with timers around its phases and JAX's
+#: compile events (tracing, lowering to MLIR, the XLA compile or cache load) attributed to
+#: them: argv[1] is the CLI's argument list as JSON; prints one JSON line
+PROFILER = r"""
+import time
+T0, C0, E0 = time.perf_counter(), time.process_time(), time.time()
+import dataclasses, json, sys
+phases, stack, events = [], [], {}
+
+def record(name, wall, cpu):
+    phases.append(dict(name=name, wall_s=wall, cpu_s=cpu))
+
+def timed_import(name, what):
+    t, c = time.perf_counter(), time.process_time()
+    stack.append(name)
+    __import__(what)
+    stack.pop()
+    record(name, time.perf_counter() - t, time.process_time() - c)
+
+timed_import("import jax", "jax")
+import jax.monitoring
+def on_duration(event, secs, **kw):
+    tally = events.setdefault(stack[-1] if stack else "(outside the phases)", {})
+    key = event.rsplit("/", 1)[-1]
+    tally[key] = tally.get(key, 0.0) + secs
+    tally[key + "_count"] = tally.get(key + "_count", 0) + 1
+    if key == "backend_compile_duration":
+        tally.setdefault("programs", []).append([kw.get("fun_name", "?"), round(secs, 4)])
+jax.monitoring.register_event_duration_secs_listener(on_duration)
+timed_import("import spmhd_jax and the CLI", "spmhd_jax.cli")
+for mod in ("spmhd_jax.driver", "spmhd_jax.setups", "spmhd_jax.integrate"):
+    timed_import("import spmhd_jax and the CLI", mod)
+timed_import("import matplotlib (spmhd_jax.plot, imported by the figure)", "spmhd_jax.plot")
+from spmhd_jax import cli, driver, integrate, plot, setups
+from spmhd_jax.setups import shocktube_scene
+
+def wrap(name, f, sync=False):
+    def timed_call(*a, **k):
+        t, c = time.perf_counter(), time.process_time()
+        stack.append(name)
+        try:
+            out = f(*a, **k)
+            if sync:
+                jax.block_until_ready(out)
+            return out
+        finally:
+            stack.pop()
+            record(name, time.perf_counter() - t, time.process_time() - c)
+    return timed_call
+
+cli.scene_from_sets = wrap("make_scene (the setup, the Config)", cli.scene_from_sets)
+cli.confirm_long_run = wrap("size and time estimate (sizing)", cli.confirm_long_run)
+integrate.prepare = wrap("integrate.prepare: neighbour list, density, first rates (trace, compile/load, run)",
+                         integrate.prepare, sync=True)
+calls = [0]
+def program_wrapper(program):
+    def run_chunk(*a, **k):
+        calls[0] += 1
+        name = "first chunk, run" if calls[0] == 1 else "the other chunks, run"
+        return wrap(name, program, sync=True)(*a, **k)
+    return run_chunk
+compiled_chunk = integrate.compiled_chunk
+def chunk_program(*a, **k):
+    return program_wrapper(compiled_chunk(*a, **k))
+integrate.compiled_chunk = wrap("the chunk program (trace, lower, compile/load)", chunk_program)
+driver.ordered = wrap("carry put in id order", driver.ordered)
+cli.to_host = wrap("to_host", cli.to_host)
+shocktube_scene.l1_errors = wrap("figure: L1 errors", shocktube_scene.l1_errors)
+plot.shock_tube_figure = wrap("figure: draw and save the picture", plot.shock_tube_figure)
+spec = setups.SETUPS["shocktube"]
+setups.SETUPS["shocktube"] = dataclasses.replace(spec, figure=wrap("figure (all)", spec.figure))
+driver_run = driver.run
+driver.run = wrap("driver.run (all)", driver_run)
+code = wrap("cli.main (all)", cli.main)(json.loads(sys.argv[1]))
+print(json.dumps(dict(code=code, inside_wall_s=time.perf_counter() - T0, inside_cpu_s=time.process_time() - C0,
+                      start_epoch=E0, end_epoch=time.time(), phases=phases, events=events)), flush=True)
+"""
 
 
 def parse_spmhd_output(text: str) -> dict:
@@ -301,23 +391,114 @@ def ndspmhd_round(binary, folder: Path, name: str, reference: dict) -> dict:
     return row
 
 
+def profile_run(args, cache: Path, out: Path) -> dict:
+    """One warm-cache ``spmhd run`` under :data:`PROFILER`: its phases (wall and CPU
+    seconds, nested ones made exclusive), JAX's compile events per phase, and the
+    process's start-up and exit (the wall time outside the child's own clock)."""
+    env = dict(os.environ, JAX_COMPILATION_CACHE_DIR=str(cache))
+    env.pop("SPMHD_JAX_CACHE", None)
+    shutil.rmtree(out, ignore_errors=True)
+    argv = ["run", "shocktube", "--set", f"preset={args.preset}", "--set", f"nx={args.nx}", "--out", str(out)]
+    launched = time.time()
+    res, wall, cpu = timed([sys.executable, "-c", PROFILER, json.dumps(argv)], ROOT, env)
+    ended = time.time()
+    rep = json.loads(res.stdout.strip().splitlines()[-1])
+    if rep["code"] != 0:
+        raise SystemExit(f"small_n: the profiled run exited with {rep['code']}")
+    total = {}
+    for ph in rep["phases"]:
+        t = total.setdefault(ph["name"], [0.0, 0.0])
+        t[0] += ph["wall_s"]
+        t[1] += ph["cpu_s"]
+    get = lambda k: total.get(k, [0.0, 0.0])
+    minus = lambda a, *bs: [a[i] - sum(b[i] for b in bs) for i in (0, 1)]
+    run_parts = ["integrate.prepare: neighbour list, density, first rates (trace, compile/load, run)",
+                 "the chunk program (trace, lower, compile/load)", "first chunk, run", "the other chunks, run",
+                 "carry put in id order"]
+    fig_parts = ["figure: L1 errors", "figure: draw and save the picture"]
+    top = ["make_scene (the setup, the Config)", "size and time estimate (sizing)", "driver.run (all)", "to_host",
+           "figure (all)"]
+    # the wall time before the child's first line and after its last; the CPU time outside
+    # its own clock is not split between the two
+    outside_cpu = cpu - rep["inside_cpu_s"]
+    rows = {"python start-up (to the first line)": [rep["start_epoch"] - launched, None],
+            "process exit (after the last line)": [ended - rep["end_epoch"], outside_cpu]}
+    for k in ("import jax", "import spmhd_jax and the CLI",
+              "import matplotlib (spmhd_jax.plot, imported by the figure)", top[0], top[1]):
+        rows[k] = get(k)
+    for k in run_parts:
+        rows[k] = get(k)
+    rows["driver.run: checks, hooks, snapshots between chunks"] = minus(get(top[2]), *map(get, run_parts))
+    rows["to_host"] = get("to_host")
+    for k in fig_parts:
+        rows[k] = get(k)
+    rows["figure: the rest (reference, layout)"] = minus(get(top[4]), *map(get, fig_parts))
+    rows["CLI: the rest (timing lines, JSON table, file modes)"] = minus(get("cli.main (all)"), *map(get, top))
+    return dict(process_wall_s=wall, process_cpu_s=cpu,
+                phases={k: dict(wall_s=v[0], cpu_s=v[1]) for k, v in rows.items()}, events=rep["events"])
+
+
+def profile(args) -> int:
+    """``--profile``: where the warm-cache process's time goes (:func:`profile_run`,
+    ``--rounds`` times, the median of each phase)."""
+    work = Path(args.work or tempfile.mkdtemp(prefix="small_n_profile_"))
+    warm = work / "cache_warm"
+    load_before = os.getloadavg()
+    spmhd_round(args, warm, work / "out")        # fills the warm cache (untimed)
+    runs = [profile_run(args, warm, work / "out") for _ in range(args.rounds)]
+    load_after = os.getloadavg()
+    med = lambda xs: None if None in xs else statistics.median(xs)
+    names = list(runs[0]["phases"])
+    table = {k: dict(wall_s=med([r["phases"][k]["wall_s"] for r in runs]),
+                     cpu_s=med([r["phases"][k]["cpu_s"] for r in runs])) for k in names}
+    walls = [r["process_wall_s"] for r in runs]
+    print(f"load average before {load_before[0]:.2f}, after {load_after[0]:.2f}; {args.rounds} profiled runs, "
+          f"whole process {med(walls):.2f} s median ({min(walls):.2f} min)")
+    print(f"{'phase (medians; the CPU time outside the child clock is on the exit row)':84} {'wall s':>7} "
+          f"{'CPU s':>7}")
+    for k in names:
+        cpu = table[k]["cpu_s"]
+        print(f"{k:84} {table[k]['wall_s']:>7.3f} {'' if cpu is None else f'{cpu:.3f}':>7}")
+    print(f"{'sum of the phases':84} {sum(v['wall_s'] for v in table.values()):>7.3f}")
+    print("\nJAX compile events per phase (last run): trace, lower to MLIR, XLA compile or cache load (count); "
+          "cache hits: retrieval s (count)")
+    for k, ev in runs[-1]["events"].items():
+        print(f"  {k}: trace {ev.get('jaxpr_trace_duration', 0):.3f} ({ev.get('jaxpr_trace_duration_count', 0)}), "
+              f"lower {ev.get('jaxpr_to_mlir_module_duration', 0):.3f}, "
+              f"compile/load {ev.get('backend_compile_duration', 0):.3f} "
+              f"({ev.get('backend_compile_duration_count', 0)}); cache hits "
+              f"{ev.get('cache_retrieval_time_sec', 0):.3f} ({ev.get('cache_retrieval_time_sec_count', 0)})")
+    write_results("small_n_profile", dict(preset=args.preset, nx=args.nx, rounds=args.rounds,
+                                          load_average=dict(before=load_before, after=load_after),
+                                          median=table, runs=runs))
+    if args.work is None:
+        shutil.rmtree(work, ignore_errors=True)
+    return 0
+
+
 def summary(values) -> dict:
     return dict(median=statistics.median(values), min=min(values))
 
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--ndspmhd", required=True, help="the 1D ndspmhd binary (1DSPMHD built with setup_shockND)")
+    ap.add_argument("--ndspmhd", help="the 1D ndspmhd binary (1DSPMHD built with setup_shockND)")
+    ap.add_argument("--profile", action="store_true",
+                    help="instead: where the warm-cache spmhd process's time goes, --rounds profiled runs")
     ap.add_argument("--preset", default="brio-wu", help="an MHD shock-tube preset with a shipped reference")
     ap.add_argument("--nx", type=int, default=400)
     ap.add_argument("--rounds", type=int, default=8)
     ap.add_argument("--work", help="folder for the runs (default: a temporary one, removed at the end)")
     args = ap.parse_args(argv)
+    if args.rounds < 1 or args.nx < 4:
+        ap.error("--rounds must be >= 1 and --nx >= 4")
+    if args.profile:
+        return profile(args)
+    if args.ndspmhd is None:
+        ap.error("--ndspmhd PATH is needed (or --profile)")
     binary = Path(args.ndspmhd).resolve()
     if not (binary.is_file() and os.access(binary, os.X_OK)):
         ap.error(f"--ndspmhd {args.ndspmhd}: not an executable file")
-    if args.rounds < 1 or args.nx < 4:
-        ap.error("--rounds must be >= 1 and --nx >= 4")
 
     from spmhd_jax import setups
     from spmhd_jax.setups import shocktube_scene

@@ -137,3 +137,23 @@ def test_small_n_parsers_and_ndspmhd_files(tmp_path):
     assert shk == [[1.0, 0.125], [1.0, 0.1], [0.0, 0.0], [0.0, 0.0], [0.0, 0.0], [0.75], [1.0, -1.0], [0.0, 0.0]]
     with pytest.raises(ValueError, match="1D tubes"):
         small_n.ndspmhd_settings(setups.make_scene("shocktube", preset="brio-wu", nx=8, ndim=2))
+
+
+@pytest.mark.slow
+def test_small_n_profile_phases(results, capsys):
+    """The profile of a small warm-cache run finds every phase it names (slow: two CLI
+    processes, about 20-40 s on 2 shared cores)."""
+    from benchmarks import small_n
+
+    assert small_n.main(["--profile", "--rounds", "1", "--nx", "20"]) == 0
+    assert "the other chunks, run" in capsys.readouterr().out
+    res = json.loads((results / "small_n_profile.json").read_text())
+    phases = res["median"]
+    for name in ("import jax", "integrate.prepare: neighbour list, density, first rates (trace, compile/load, run)",
+                 "the chunk program (trace, lower, compile/load)", "first chunk, run",
+                 "figure: draw and save the picture"):
+        assert phases[name]["wall_s"] > 0, name
+    (run,) = res["runs"]
+    assert sum(p["wall_s"] for p in phases.values()) == pytest.approx(run["process_wall_s"], rel=0.05)
+    chunk = run["events"]["the chunk program (trace, lower, compile/load)"]
+    assert chunk["backend_compile_duration_count"] >= 1 and chunk["jaxpr_trace_duration_count"] >= 1
