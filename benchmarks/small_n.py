@@ -117,7 +117,7 @@ UNMATCHED = [
     "time step: spmhd's Courant signal speed includes the global cleaning speed c_h (the largest fast speed, "
     "that of the right state), so it takes about twice ndspmhd's steps; the figures are per particle-step",
     "viscosity: ndspmhd's iav=2 uses the mean alpha of the pair times the pair speed "
-    "(v_f,a + v_f,b)/2 - beta v.r, so beta is scaled by alpha; spmhd's q_a uses alpha_a v_f,a + beta |v.r| "
+    "(v_f,a + v_f,b - beta v.r)/2, so beta is scaled by alpha; spmhd's q_a uses alpha_a v_f,a + beta |v.r| "
     "per particle (Phantom's form)",
     "viscosity switch: ndspmhd's limiter is (2 - alpha), i.e. alpha_max = 2 against spmhd's Params.alpha = 1; "
     "ndspmhd starts from alpha = alpha_min, spmhd from alpha = 1; ndspmhd's decay time is h/(C v_fast), "
