@@ -18,10 +18,13 @@ For each: the wall time of the process (and its CPU time, all threads, from
 ``getrusage`` of the children), and the cost of its step loop per particle-step.
 spmhd's is parsed from the line the CLI prints, ``then K steps in S s, X ns per
 particle-step`` (the chunks after the first, which compiles; wall time, ``N`` the
-particles of the run). ndspmhd's is its own timer of the time-stepping loop (``Total cpu
-time``, CPU time from the loop's start to its end, including its per-step log lines and
-the output at t_end) over its steps and its particles (``npart`` of the last status line,
-ghosts not counted); ndspmhd is serial, so this is one core's time. spmhd runs as it is:
+particles of the run). ndspmhd's is taken two ways, each over its steps and its particles
+(``npart`` of the last status line, ghosts not counted): its wall time less that of a
+run of the same input with ``nmax = 0`` (its set-up and first dump) in the same round,
+the figure in the same units as spmhd's; and its own timer of the time-stepping loop
+(``Total cpu time``: CPU time from the loop's start to its end, including its per-step
+log lines and the output at t_end), which a loaded machine does not inflate. ndspmhd is
+serial: one core. spmhd runs as it is:
 the CLI exposes one CPU device per core and XLA and the numba neighbour search use all
 cores; a run of this size stays on one device. Also the L1(ρ) (and v_x, v_y, B_y) of both
 final states against the shipped Athena++ reference (``spmhd_jax/data``; the mean |q -
