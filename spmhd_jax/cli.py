@@ -571,5 +571,18 @@ def main(argv=None):
         return 2
 
 
+def entry():
+    """The ``spmhd`` command: ``main`` of the process's arguments.  A single process
+    then ends at once (``os._exit``, after flushing its output), skipping the
+    interpreter's teardown of JAX, numba and matplotlib (about 0.6 s); a process of a
+    ``jax.distributed`` run exits normally, so that its exit handlers leave the run."""
+    code = main()
+    if "--coordinator" not in sys.argv[1:]:
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(0 if code is None else code if isinstance(code, int) else 1)
+    return code
+
+
 if __name__ == "__main__":
-    raise SystemExit(main())
+    raise SystemExit(entry())
