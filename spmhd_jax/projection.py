@@ -26,26 +26,39 @@ dot product, A ψ = b with A = -S L S⁻¹, b = -S D(B*).
 The solve.  D and G are applied from their pair weights (``PairWeights``), computed once
 per projection at the fixed positions, ρ, h and Ω: each CG iteration is then gathers and
 multiply-adds over the rows' slots, with no kernel evaluation or distance (several
-times cheaper than the two pair loops: ``docs/performance.md``).  Where the weights would take more than ``WEIGHTS_BUDGET`` bytes, D and G run
-as pair loops.  CG (``solve``, a loop of its own under ``lax.custom_linear_solve``) is
-preconditioned by the diagonal of A (Jacobi; the exact diagonal of L, ``PairWeights``),
-starts from ψ = 0 or from a guess (``phi0``: the last projection's φ when projecting
-every few steps) and stops at the first of: the relative residual ``tol``; the practical
-floor ‖D(B)‖_V ≤ ``eps_tol`` ‖|B|/h‖_V, a volume-weighted ε = h|∇·B|/|B| below
-``eps_tol`` (0: off); the round-off floor (``ROUNDOFF``), which the zero field and a
-field divergence-free to round-off meet at once.  The CG residual is S D(B): ``tol`` is
-the reduction of ‖D(B)‖_V = (Σ_a V_a (∇·B)_a²)^½ (of its non-uniform part by default,
+times cheaper than the two pair loops: ``docs/performance.md``).  The iterations apply
+A from a copy of the weights scaled by S (``_scaled``), in float32 for a float64 state
+(``mixed``: half the bytes per iteration, 1.7-2x faster on the CPU), the residual
+replaced by the float64 one b - A ψ at every tenfold fall and at the stop ("reliable
+updates", ``_pcg``), so that CG stops on the float64 residual at any ``tol``.  Where the
+weights would take more than ``WEIGHTS_BUDGET`` bytes, D and G run as pair loops.  CG
+(``solve``, a loop of its own under ``lax.custom_linear_solve``) is preconditioned by
+the diagonal of A (Jacobi; the exact diagonal of L, ``PairWeights``), with ``exact=True``
+deflated by the constant (below), starts from ψ = 0 or from a guess (``phi0``) and
+stops at the first of: the relative residual ``tol``; the practical floor
+‖D(B)‖_V ≤ ``eps_tol`` ‖|B|/h‖_V, a volume-weighted ε = h|∇·B|/|B| below ``eps_tol``
+(0: off); the round-off floor (``ROUNDOFF``), which the zero field and a field
+divergence-free to round-off meet at once.  The CG residual is S D(B): ``tol`` is the
+reduction of ‖D(B)‖_V = (Σ_a V_a (∇·B)_a²)^½ (of its non-uniform part by default,
 below).
 
 What limits CG is not the smooth modes.  D∘G composes two first-derivative estimates,
 and like the wide-stencil Laplacian of central differences it nearly annihilates the
 grid-scale modes: on a lattice the symbol of G, Σ_b sin(k·r_b) ∇W(r_b), vanishes at every
-corner k ∈ πZ^d of the Brillouin zone, not only at k = 0.  On the evolved 24² Orszag-Tang
-particles 30 % of the eigenvalues of A lie below the lowest smooth mode (0.05 to 37
-against 4π² = 39.5, the largest 467), so a coarse-grid correction of the smooth modes
-(bilinear hat functions, 32²) does not lower the iteration count.  The right-hand side has little weight on them
-(|b_k| ≤ √λ_k ‖B*‖_V, as D = -Gᵀ), so a loose ``tol`` or ``eps_tol`` is reached much
-sooner than a tight one.
+corner k ∈ πZ^d of the Brillouin zone, not only at k = 0, and stays small along the
+lines k_x = π/Δx and k_y = π/Δy (the kernel's transform at the grid's Nyquist frequency
+is small), so the near-null modes are a grid-scale sign pattern times an envelope that
+is smooth across the lines only.  On the evolved 24² Orszag-Tang particles 30 % of the
+eigenvalues of A lie below the lowest smooth mode (0.05 to 37 against 4π² = 39.5, the
+largest 467); on the 128² field at t = 0.1, 300 of them (0.06 to 18.6, the largest
+about 14000).  The right-hand side has little weight on them (|b_k| ≤ √λ_k ‖B*‖_V, as
+D = -Gᵀ), except the constant's mode (below), so a loose ``tol`` or ``eps_tol`` is
+reached much sooner than a tight one.  A coarse space of smooth functions (bilinear
+hats; constants or linear functions on cells) does not lower the iteration count, and
+one that captures the near-null modes has to be about as large as N/2 (the lowest 400
+eigenvectors restricted to 4x4-particle cells: 8 of 16 functions per cell); block-Jacobi
+on k-d cells of 64 particles, two staggered partitions, halves the iterations but its
+blocks cost more to build and invert than it saves (``docs/performance.md``).
 
 The constant.  range(L) = range(D) = (ker G)^⊥, so b is always in range(A); but the
 constant is not in ker G: G(1) is the E_0 error of the symmetric estimate, zero on a
@@ -62,6 +75,11 @@ symmetric), which is the orthogonal projection of B* onto the fields whose D(B) 
 uniform.  All its non-uniform part is removed (to ``tol``); its volume mean, which no
 field near B* can remove, is left.  On a lattice G(1) = 0, <1, D(B*)> = 0, and the two
 coincide (the divergence-advection blob: ‖D(B)‖ falls from 0.23 to 8e-12 either way).
+With ``exact=True`` the constant's mode is A's smallest eigenvalue (|G(1)|²_V/V for
+S·1 itself, 0.4 on the 128² field against 0.06 for the mode) and holds 9 % of b there,
+the uniform part of ∇·B; CG is deflated by S·1 (Saad et al. 2000: the start solves
+for it, and the search directions are kept A-orthogonal to it), which takes the
+iterations to 10⁻³ from 536 to 370 (the exact eigenvector would give 215).
 
 Energy.  B = B* - G(φ) is the <,>-orthogonal projection of B* onto the constraint set
 (D(B) = 0, or D(B) uniform: the adjoint of the constraint operator is then -G on
@@ -103,6 +121,10 @@ from .state import State
 # ~ ε_mach |B|/h) is left unchanged instead of CG chasing round-off (without the floor
 # CG drives such a field away from zero divergence and raises E_mag)
 ROUNDOFF = 100.0
+
+# mixed-precision CG: the recursive residual is replaced by the true one each time it has
+# fallen by this factor below the last true one (``_pcg``)
+RELIABLE = 0.1
 
 
 class ProjectionInfo(eqx.Module):
@@ -196,34 +218,38 @@ class PairWeights(eqx.Module):
 WEIGHTS_BUDGET = 512 * 2**20
 
 
-def weights_bytes(n: int, capacity: int, ndim: int, dtype) -> int:
-    """Bytes of ``PairWeights`` for n particles, rows of ``capacity`` slots."""
-    return capacity * n * (2 * ndim * jnp.dtype(dtype).itemsize + 4)
+def weights_bytes(n: int, capacity: int, ndim: int, dtype, mixed: bool = True) -> int:
+    """Bytes that ``solve`` holds for the pair weights of n particles, rows of ``capacity``
+    slots: ``PairWeights`` in ``dtype`` and the scaled copy the iterations apply (``_scaled``;
+    float32 with ``mixed`` and float64 weights)."""
+    size = jnp.dtype(dtype).itemsize
+    copy = 4 if mixed and size == 8 else size
+    return capacity * n * (2 * ndim * (size + copy) + 4)
 
 
 def pair_weights(m, x, nl_idx, fluid: Fluid, config: Config) -> PairWeights:
-    """``PairWeights`` of D and G (differentiable in m, x, ρ, h, Ω), slot by slot (1D
-    gathers: ``operators.gather``)."""
+    """``PairWeights`` of D and G (differentiable in m, x, ρ, h, Ω): one ``lax.scan`` over
+    the slots, whose stacked outputs are the weights (1D gathers: ``operators.gather``)."""
     d, kernel = config.ndim, config.kernel_fn
-    n, capacity = nl_idx.shape
-    idx_t = nl_idx.T
+    c_a = 1.0 / (fluid.omega * fluid.rho)
     c_b = 1.0 / (fluid.omega * fluid.rho * fluid.rho)
 
-    def slot(k, out):
-        nb = operators.slot_pairs(x, jax.lax.dynamic_slice_in_dim(idx_t, k, 1, axis=0).T, config.box)
+    def slot(w_sum, col):
+        nb = operators.slot_pairs(x, col[:, None], config.box)
         j, r, rhat = nb.j[0], nb.r[0], nb.rhat[:, 0]
         g = lambda f: operators.gather(f, j)
         m_b = g(m)
-        w = (m_b * kernel.dw_dr(r, fluid.h, d) / (fluid.omega * fluid.rho)) * rhat
+        w = (m_b * kernel.dw_dr(r, fluid.h, d) * c_a) * rhat
         w_b = (fluid.rho * m_b * kernel.dw_dr(r, g(fluid.h), d) * g(c_b)) * rhat
-        return dict(j=out["j"].at[k].set(j), w=out["w"].at[k].set(w), w_b=out["w_b"].at[k].set(w_b))
+        return w_sum + w, (j, w, w_b, jnp.any((w != 0) | (w_b != 0)))
 
-    out = dict(j=jnp.zeros((capacity, n), nl_idx.dtype), w=jnp.zeros((capacity, d, n), m.dtype),
-               w_b=jnp.zeros((capacity, d, n), m.dtype))
-    out = jax.lax.fori_loop(0, capacity, slot, out)
-    used = jax.lax.stop_gradient(jnp.any((out["w"] != 0) | (out["w_b"] != 0), axis=(1, 2)))
+    # Σ_k w_ak and the slots in use accumulated in the scan (a reduction of the stacked
+    # weights afterwards costs several times the scan on the CPU)
+    w_sum, (j, w, w_b, used) = jax.lax.scan(slot, jnp.zeros((d,) + m.shape, m.dtype), nl_idx.T)
+    capacity = nl_idx.shape[1]
+    used = jax.lax.stop_gradient(used)
     count = jnp.max(jnp.where(used, jnp.arange(1, capacity + 1, dtype=jnp.int32), 0))
-    return PairWeights(j=out["j"], w=out["w"], w_b=out["w_b"], w_sum=jnp.sum(out["w"], axis=0), count=count)
+    return PairWeights(j=j, w=w, w_b=w_b, w_sum=w_sum, count=count)
 
 
 def _slot_sum(wts: PairWeights, term, init, fast=False):
@@ -262,86 +288,159 @@ def weighted_diagonal(wts: PairWeights, vol):
     return -(operators.dot(wts.w_sum, wts.w_sum) + vol * q)
 
 
-def _pcg(A, b, x0, r0, M, tol, atol, maxiter):
+def _scaled(wts: PairWeights, s, dtype) -> tuple[PairWeights, PairWeights]:
+    """The pair weights of -S D and G S⁻¹ (so that A ψ = (-S D)(G S⁻¹ ψ), no scaling left
+    in the iterations), in ``dtype``: D's weights w and Σ w times -s_a; G's diagonal
+    weight Σ w over s_a and its neighbour weights w_b over s_b."""
+    cast = lambda a: a.astype(dtype)
+    s_j = operators.gather(s, wts.j)                         # (K, N)
+    div = PairWeights(j=wts.j, w=cast(-s * wts.w), w_b=None, w_sum=cast(-s * wts.w_sum), count=wts.count)
+    grad = PairWeights(j=wts.j, w=None, w_b=cast(wts.w_b / s_j[:, None]), w_sum=cast(wts.w_sum / s),
+                       count=wts.count)
+    return div, grad
+
+
+def _pcg(A, b, x0, r0, M, tol, atol, maxiter, A_true=None, w=None, Aw=None):
     """Preconditioned CG from x0 (residual r0 = b - A x0), stopping at ‖r‖ ≤ max(tol ‖b‖, atol)
-    or after ``maxiter`` iterations; returns (x, iterations)."""
+    or after ``maxiter`` iterations; returns (x, iterations).
+
+    ``w``, ``Aw`` (= A w): CG deflated by w (Saad et al. 2000): the search directions are
+    kept A-orthogonal to w, z ← z - w (Aw·z)/(w·Aw), so that w·r stays 0 (x0 must make
+    w·r0 = 0).  ``A_true``: the operator whose system is solved when ``A`` is a cheaper,
+    less precise copy of it (the float32 pair weights); then the recursive residual is
+    replaced by the true one, b - A_true x ("reliable updates", Sleijpen & van der Vorst
+    1996), each time it has fallen by ``RELIABLE`` below the last true one and when it
+    meets the stopping bound, so that CG stops on the true residual.  (On the 128²
+    Orszag-Tang field, exact=True, CG takes 370 iterations to 1e-3 against 367 in float64,
+    and 2529 to 1e-10 against 2515; on the 24² one 96 to 1e-3 as in float64, 379 to 1e-10
+    against 320: the replaced residuals cost some of CG's superlinear convergence.)"""
     vdot = lambda u, v: jnp.sum(u * v)
     atol2 = jnp.maximum(tol * tol * vdot(b, b), atol * atol)
+    if w is None:
+        project = lambda z: z
+    else:
+        wAw = vdot(w, Aw)
+        project = lambda z: z - w * (vdot(Aw, z) / jnp.where(wAw > 0, wAw, 1.0))
 
     def cond(v):
-        _, r, _, _, k = v
-        return (vdot(r, r) > atol2) & (k < maxiter)
+        *_, k, rr, _ = v
+        return (rr > atol2) & (k < maxiter)
 
     def body(v):
-        x, r, gamma, p, k = v
+        x, r, gamma, p, k, rr, rr_true = v
         Ap = A(p)
         alpha = gamma / vdot(p, Ap)
         x, r = x + alpha * p, r - alpha * Ap
-        z = M(r)
+        rr = vdot(r, r)
+        if A_true is not None:
+            refresh = (rr <= atol2) | (rr < RELIABLE * RELIABLE * rr_true)
+            r = jax.lax.cond(refresh, lambda: b - A_true(x), lambda: r)
+            rr = jnp.where(refresh, vdot(r, r), rr)
+            rr_true = jnp.where(refresh, rr, rr_true)
+        z = project(M(r))
         gamma_new = vdot(r, z)
-        return x, r, gamma_new, z + (gamma_new / gamma) * p, k + 1
+        return x, r, gamma_new, z + (gamma_new / gamma) * p, k + 1, rr, rr_true
 
-    z0 = M(r0)
-    x, *_, k = jax.lax.while_loop(cond, body, (x0, r0, vdot(r0, z0), z0, jnp.asarray(0, jnp.int32)))
+    z0 = project(M(r0))
+    rr0 = vdot(r0, r0)
+    x, *_, k, _, _ = jax.lax.while_loop(cond, body, (x0, r0, vdot(r0, z0), z0, jnp.asarray(0, jnp.int32),
+                                                     rr0, rr0))
     return x, k
 
 
-def solve(m, x, nl_idx, fluid: Fluid, config: Config, tol, maxiter, exact=False, phi0=None, eps_tol=0.0):
-    """B = B* - G(φ) with L φ = D(B*) solved by Jacobi-preconditioned CG (module
-    docstring); B* = ``fluid.B``.
+def solve(m, x, nl_idx, fluid: Fluid, config: Config, tol, maxiter, exact=False, phi0=None, eps_tol=0.0,
+          mixed=True):
+    """B = B* - G(φ) with L φ = D(B*) solved by preconditioned CG (module docstring);
+    B* = ``fluid.B``.
 
     ``exact`` False: φ and the right-hand side restricted to zero volume-weighted mean
-    (D(B) is left uniform); True: D(B) = 0.  ``phi0``: a guess for φ (None: 0), scaled
-    by the factor that minimises the initial error's energy norm (one more operator
-    application), so the start is never further from ψ in that norm than ψ = 0; the
-    iterations can still grow where its error lies in the slowly converging modes.  ``eps_tol``: CG also stops at
-    ‖D(B)‖_V ≤ eps_tol ‖|B|/h‖_V (module docstring).  Returns (B (N, 3), φ (N,),
-    D(B*), D(B), CG iterations).  Traceable and differentiable; ``tol``, ``maxiter``,
-    ``exact`` and ``eps_tol`` may be traced."""
+    (D(B) is left uniform); True: D(B) = 0, CG deflated by the constant.  ``phi0``: a
+    guess for φ (None: 0), scaled by the factor that minimises the initial error's energy
+    norm (one more operator application), so the start is never further from ψ in that
+    norm than ψ = 0; the iterations can still grow where its error lies in the slowly
+    converging modes.  ``eps_tol``: CG also stops at ‖D(B)‖_V ≤ eps_tol ‖|B|/h‖_V (module
+    docstring).  ``mixed``: with float64 pair weights, the CG iterations apply A with
+    float32 copies of them, the true residual recomputed in float64 (``_pcg``).  Returns
+    (B (N, 3), φ (N,), D(B*), D(B), CG iterations).  Traceable and differentiable; ``tol``,
+    ``maxiter``, ``exact`` and ``eps_tol`` may be traced (a Python bool ``exact`` leaves
+    the other mode's projections out of the iterations)."""
     d = config.ndim
     vol = m / fluid.rho
     s = jnp.sqrt(vol)
     u = s / jnp.sqrt(jnp.sum(s * s))            # S·1 normalised: the constant, in ψ = S φ
-    deflate = jnp.where(exact, 0.0, 1.0)        # 1: the constant projected out
-    mean_free = lambda v: v - (deflate * jnp.dot(u, v)) * u
+    if isinstance(exact, bool):
+        deflate = None if exact else 1.0        # mean-free: the constant projected out
+    else:
+        deflate = jnp.where(exact, 0.0, 1.0)
+    mean_free = (lambda v: v) if deflate is None else (lambda v: v - (deflate * jnp.dot(u, v)) * u)
     n, capacity = nl_idx.shape
-    if weights_bytes(n, capacity, d, m.dtype) <= WEIGHTS_BUDGET:
+    A_lo = None
+    if weights_bytes(n, capacity, d, m.dtype, mixed) <= WEIGHTS_BUDGET:
         wts = pair_weights(m, x, nl_idx, fluid, config)
         div = lambda B_t: weighted_divergence(wts, B_t)
         grad = lambda phi: weighted_gradient(wts, phi)
         diag = weighted_diagonal(wts, vol)
-        # the iterations loop over the used slots only (the same sums; not differentiated)
-        laplacian_fast = lambda phi: weighted_divergence(wts, weighted_gradient(wts, phi, True), True)
+        # the iterations apply A = (-S D)(G S⁻¹) from pre-scaled weights, over the used
+        # slots only (the same sums; not differentiated), in float32 with ``mixed``
+        lo = jnp.float32 if mixed and m.dtype == jnp.float64 else m.dtype
+        div_it, grad_it = _scaled(*jax.lax.stop_gradient((wts, s)), lo)
+        scaled = lambda psi: weighted_divergence(div_it, weighted_gradient(grad_it, psi.astype(lo), True),
+                                                 True).astype(m.dtype)
+        if lo == m.dtype:
+            laplacian_fast = scaled
+        else:
+            laplacian_fast = lambda psi: -s * weighted_divergence(wts, weighted_gradient(wts, psi / s, True), True)
+            A_lo = lambda p: mean_free(scaled(p))
     else:
         div = lambda B_t: difference_divergence(B_t, m, x, nl_idx, fluid, config)
         grad = lambda phi: symmetric_gradient(phi, m, x, nl_idx, fluid, config)
         diag = laplacian_diagonal(m, x, nl_idx, fluid, config)
-        laplacian_fast = lambda phi: div(grad(phi))
+        laplacian_fast = lambda psi: -s * div(grad(psi / s))
     div0 = div(fluid.B.T[:d])
     B_h = jax.lax.stop_gradient(jnp.sqrt(jnp.sum(fluid.B * fluid.B, axis=1)) * s / fluid.h)
     floor = jnp.maximum(ROUNDOFF * jnp.finfo(m.dtype).eps, eps_tol) * jnp.sqrt(jnp.sum(B_h * B_h))
     # Jacobi: A = -S L S⁻¹ has the diagonal -L_aa (> 0 wherever a has a neighbour in its support)
     inv_diag = jax.lax.stop_gradient(jnp.where(diag < 0, -1.0 / jnp.where(diag < 0, diag, -1.0), 0.0))
-    precondition = lambda r: mean_free(inv_diag * mean_free(r))
+    precondition = lambda r: mean_free(inv_diag * r)      # r is mean-free already
     A = lambda p: mean_free(-s * div(grad(mean_free(p) / s)))
     b = mean_free(-s * div0)
-    # the operator the solves iterate with: A, the matvec custom_linear_solve passes (and
-    # differentiates), evaluated the fast way
-    A_fast = lambda p: mean_free(-s * laplacian_fast(mean_free(p) / s))
+    # the operators the solves iterate with: A, the matvec custom_linear_solve passes (and
+    # differentiates), evaluated the fast way, and its float32 copy (the solves' vectors
+    # stay mean-free, so the projection is needed after the operator only)
+    A_fast = lambda p: mean_free(laplacian_fast(p))
+    A_iter, A_true = (A_fast, None) if A_lo is None else (A_lo, A_fast)
+    # exact=True: CG deflated by the constant, the slowest mode of A (the eigenvalue of
+    # S·1 is |G(1)|²_V/V, G(1) the zeroth-order error of the symmetric estimate); the
+    # mean-free system is solved orthogonally to it, and nothing is deflated
+    if deflate is None:
+        w = jax.lax.stop_gradient(u)
+        Aw = jax.lax.stop_gradient(A_fast(u))
+    elif isinstance(deflate, float):
+        w = Aw = None
+    else:
+        w = jax.lax.stop_gradient((1.0 - deflate) * u)
+        Aw = jax.lax.stop_gradient((1.0 - deflate) * A_fast(u))
+
+    def pcg(rhs, x0, r0):
+        if w is not None:
+            wAw = jnp.dot(w, Aw)
+            c = jnp.dot(w, r0) / jnp.where(wAw > 0, wAw, 1.0)
+            x0, r0 = x0 + c * w, r0 - c * Aw
+        return _pcg(A_iter, rhs, x0, r0, precondition, tol, floor, maxiter, A_true, w, Aw)
 
     def forward(_, rhs):
         if phi0 is None:
-            return _pcg(A_fast, rhs, jnp.zeros_like(rhs), rhs, precondition, tol, floor, maxiter)
+            return pcg(rhs, jnp.zeros_like(rhs), rhs)
         guess = jax.lax.stop_gradient(mean_free(s * phi0))
         A_guess = A_fast(guess)
         q = jnp.dot(guess, A_guess)
         scale = jnp.where(q > 0, jnp.dot(rhs, guess) / jnp.where(q > 0, q, 1.0), 0.0)
-        return _pcg(A_fast, rhs, scale * guess, rhs - scale * A_guess, precondition, tol, floor, maxiter)
+        return pcg(rhs, scale * guess, rhs - scale * A_guess)
 
     def adjoint(_, rhs):
         # the same floor: a cotangent at round-off level (E_mag is stationary at the projection,
         # so its cotangent is) is not chased
-        return _pcg(A_fast, rhs, jnp.zeros_like(rhs), rhs, precondition, tol, floor, maxiter)
+        return pcg(rhs, jnp.zeros_like(rhs), rhs)
 
     psi, iterations = jax.lax.custom_linear_solve(A, b, forward, adjoint, symmetric=True, has_aux=True)
     phi = mean_free(psi) / s
@@ -379,7 +478,10 @@ def _projected(state: State, fluid: Fluid, nl_idx, params, config, tol, maxiter,
     return new, _info(state, fluid, B, div0, div1, params, exact, iterations, phi)
 
 
-def _check_options(config: Config, tol, maxiter, eps_tol=0.0, phi0=None, n=None):
+def check_options(config: Config, tol=1e-10, maxiter=None, eps_tol=0.0, phi0=None, n=None, exact=False,
+                  reset_psi=True):
+    """A one-line ValueError naming the first of ``project``'s options that is not valid
+    for ``config`` (``phi0`` is checked against ``n`` particles)."""
     if not isinstance(config, Config) or not config.mhd:
         got = "mhd=False" if isinstance(config, Config) else type(config).__name__
         raise ValueError(f"projection: config must be a Config with mhd=True (got {got}): there is no field to project")
@@ -392,11 +494,14 @@ def _check_options(config: Config, tol, maxiter, eps_tol=0.0, phi0=None, n=None)
         raise ValueError(f"projection: maxiter={maxiter!r} must be a positive int or None (10 N)")
     if isinstance(eps_tol, bool) or not isinstance(eps_tol, (int, float)) or not 0.0 <= eps_tol < math.inf:
         raise ValueError(f"projection: eps_tol={eps_tol!r} must be a finite number >= 0")
+    for name, value in (("exact", exact), ("reset_psi", reset_psi)):
+        if not isinstance(value, bool):
+            raise ValueError(f"projection: {name}={value!r} must be True or False")
     if phi0 is not None and tuple(jnp.shape(phi0)) != (n,):
         raise ValueError(f"projection: phi0 has shape {tuple(jnp.shape(phi0))}, expected ({n},): one φ per particle")
 
 
-@partial(jax.jit, static_argnames=("config",))
+@partial(jax.jit, static_argnames=("config", "exact"))
 def _project_state(state, params, nl, config, tol, maxiter, exact, reset_psi, phi0, eps_tol):
     nl, _, dens, stale, _ = integrate.locate(state.x, state.h, state.m, nl, config, params)
     fluid = fluid_state(state.u, mhd.to_evolved(state.B, dens.rho, config.induction), dens, config, params)
@@ -424,7 +529,7 @@ def project(state: State, params: Params, config: Config, nl: NeighbourList | No
     zero.  The returned state carries the converged h; continue a run from it with
     ``integrate.start``, or use ``project_carry``.
     """
-    _check_options(config, tol, maxiter, eps_tol, phi0, state.n)
+    check_options(config, tol, maxiter, eps_tol, phi0, state.n, bool(exact), bool(reset_psi))
     if nl is None:
         nl = integrate.allocate_neighbours(state, config)
     maxiter = 10 * state.n if maxiter is None else maxiter
@@ -436,7 +541,7 @@ def project(state: State, params: Params, config: Config, nl: NeighbourList | No
     return new, info
 
 
-_projected_jit = jax.jit(_projected, static_argnames=("config",))
+_projected_jit = jax.jit(_projected, static_argnames=("config", "exact"))
 
 
 def project_carry(carry: Carry, params: Params, config: Config, *, tol: float = 1e-10,
@@ -450,7 +555,7 @@ def project_carry(carry: Carry, params: Params, config: Config, *, tol: float = 
     step counters.  Returns (Carry, ProjectionInfo).  ``driver.run(project_every=N)`` calls
     it between chunks; ``phi0`` = the last projection's ``ProjectionInfo.phi`` warm-starts
     CG."""
-    _check_options(config, tol, maxiter, eps_tol, phi0, carry.state.n)
+    check_options(config, tol, maxiter, eps_tol, phi0, carry.state.n, bool(exact), bool(reset_psi))
     maxiter = 10 * carry.state.n if maxiter is None else maxiter
     state, info = _projected_jit(carry.state, carry.fluid, carry.nl.idx, params, config, tol, maxiter,
                                  bool(exact), bool(reset_psi), phi0, eps_tol)

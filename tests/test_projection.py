@@ -1,7 +1,7 @@
 """Projection divergence cleaning (``spmhd_jax.projection``): B = B* - G(φ), D(G(φ)) = D(B*),
 D the difference ∇·B the code measures, G its adjoint symmetric gradient.
 
-Scenes: the 2D Orszag-Tang vortex at 24² (576 particles, no cleaning) run for 4 steps
+Scenes: the 2D Orszag-Tang vortex at 24² (576 particles, no cleaning) run for 3 steps
 from its lattice (t = 0.021), and the divergence-advection blob on a 24² lattice.
 Norms: ‖f‖ = (Σ V f²/Σ V)^½ with V = m/ρ; "non-uniform part" is f minus its volume mean;
 E_mag = Σ m |B|²/(2μ0ρ).  Measured figures (this machine, float64) are in each docstring.
@@ -18,7 +18,7 @@ from helpers import tight_h
 
 from spmhd_jax import driver, integrate, operators, projection, setups
 
-T_OT = 0.021         # 4 steps of the 24² Orszag-Tang run
+T_OT = 0.021         # 3 steps of the 24² Orszag-Tang run
 
 
 @pytest.fixture(scope="module")
@@ -111,27 +111,35 @@ def test_pair_weights_operator_and_diagonal(ot_runs):
         assert np.max(np.abs(r[key] - r["diag_unit"])) <= 1e-12 * np.max(np.abs(r["diag_unit"])), key
 
 
-def test_weights_budget_fallback(ot_runs, monkeypatch):
+def test_weights_budget_fallback_and_mixed_precision(ot_runs, monkeypatch):
     """Above ``WEIGHTS_BUDGET`` the solve evaluates D and G by their pair loops: the same
-    projection (B to 1e-8 of max|B|, measured 3e-10: round-off carried through CG to 1e-6)
-    and the same iteration count."""
+    projection as float64 CG on the pair weights (``mixed=False``: B to 1e-8 of max|B|,
+    measured 3e-10, round-off carried through CG to 1e-6; the same iteration count).  The
+    default float32 iterations with float64 residual updates reach the same tolerance on
+    the true residual (measured 3.7e-7 and 4.3e-7 of ‖D(B*)‖'s non-uniform part against
+    1e-6) and the same field to 1e-6 of max|B|, in at most 5 % more iterations."""
     scene, base, _ = ot_runs
     c = base.carry
     fluid = eqx.tree_at(lambda f: f.B, c.fluid, c.state.B)
     args = (c.state.m, c.state.x, c.nl.idx, fluid, scene.config, 1e-6, 1000)
-    B, _, _, _, it = projection.solve(*args)
+    B, _, div0, div1, it = projection.solve(*args, mixed=False)
+    B_mixed, _, _, div1_mixed, it_mixed = projection.solve(*args)
     monkeypatch.setattr(projection, "WEIGHTS_BUDGET", 0)
     B_loops, _, _, _, it_loops = projection.solve(*args)
     assert int(it) == int(it_loops)
     assert float(jnp.max(jnp.abs(B - B_loops))) <= 1e-8 * float(jnp.max(jnp.abs(B)))
+    for d in (div1, div1_mixed):
+        assert _vnorm(c, _non_uniform(c, d)) <= 1e-6 * _vnorm(c, _non_uniform(c, div0))
+    assert float(jnp.max(jnp.abs(B_mixed - B))) <= 1e-6 * float(jnp.max(jnp.abs(B)))
+    assert int(it_mixed) <= 1.05 * int(it)
 
 
 def test_warm_start_and_eps_tol(ot_runs):
     """``phi0``: the converged φ as guess needs 0 iterations; a random guess (scaled to its
-    optimum, ``solve``) still converges, at most 2× the iterations from none (measured 440
-    against 279: the guess's error in the slowly converging modes).  ``eps_tol``: CG stops
+    optimum, ``solve``) still converges, at most 2× the iterations from none (measured 444
+    against 290: the guess's error in the slowly converging modes).  ``eps_tol``: CG stops
     once ‖∇·B‖_V ≤ eps_tol ‖|B|/h‖_V, before the relative tolerance (``exact=True``, so that
-    the residual is the whole ∇·B: measured 107 against 348 iterations with eps_tol = 1e-4,
+    the residual is the whole ∇·B: measured 11 against 378 iterations with eps_tol = 1e-4,
     tol = 1e-10)."""
     scene, base, _ = ot_runs
     c = base.carry
@@ -152,10 +160,10 @@ def test_warm_start_and_eps_tol(ot_runs):
 
 def test_blob_divergence_removed(blob):
     """Divergence-advection blob (24² lattice, ∇·B of the blob real): one ``project``
-    (tol 1e-10) brings the CG residual to ≤ 1e-10 (measured 3.6e-11, 80 CG iterations),
-    the whole ‖D(B)‖ down by ≥ 1e8 (measured 0.23 → 8.2e-12: on a lattice G(1) = 0 and
+    (tol 1e-10) brings the CG residual to ≤ 1e-10 (measured 9.7e-11, 88 CG iterations),
+    the whole ‖D(B)‖ down by ≥ 1e8 (measured 0.23 → 2.2e-11: on a lattice G(1) = 0 and
     the mean-free projection is the exact one) and the mean ε = h|∇·B|/|B| by ≥ 1e8
-    (measured 2.2e-2 → 2.3e-12); E_mag falls (measured by 1.8 %: the gradient part of
+    (measured 2.2e-2 → 6.2e-12); E_mag falls (measured by 1.8 %: the gradient part of
     the blob); B_z is untouched (bit for bit) and ψ/c_h reset to zero."""
     scene = blob
     with_psi = dataclasses.replace(scene.state, psi=jnp.full_like(scene.state.m, 0.5))
@@ -169,14 +177,14 @@ def test_blob_divergence_removed(blob):
 
 
 def test_evolved_orszag_tang(ot_runs):
-    """Orszag-Tang after 4 steps (∇·B ≠ 0 from the evolution), ``project_carry`` (tol 1e-10):
-    the non-uniform part of D(B) falls by ≥ 1e8 (279 Jacobi-preconditioned CG iterations);
+    """Orszag-Tang after 3 steps (∇·B ≠ 0 from the evolution), ``project_carry`` (tol 1e-10):
+    the non-uniform part of D(B) falls by ≥ 1e8 (290 Jacobi-preconditioned CG iterations);
     the whole ‖D(B)‖ by ≥ 2, only down to its volume mean (measured 6.2e-3 → 5.8e-4, the
     mean ε 1.2e-3 → 1.3e-4), at an E_mag loss ≤ 1e-5 (measured 4.4e-6), with E_mag(B*) =
     E_mag(B) + E_mag(B* - B) to 1e-9 relative.  The refreshed carry's Rates.divB is the
     projected field's (uniform to 1e-8 max|D(B*)|).  Projecting again changes B by
-    ≤ 1e-9 max|B| (measured 2.8e-13 absolute).  ``exact=True`` makes ‖D(B)‖ fall by ≥ 1e8
-    (measured 1.0e-10, 348 iterations) but removes ≥ 100× more magnetic energy (measured
+    ≤ 1e-9 max|B| (measured 1.2e-12 absolute).  ``exact=True`` makes ‖D(B)‖ fall by ≥ 1e8
+    (measured 9.3e-11, 378 iterations, CG deflated by the constant) but removes ≥ 100× more magnetic energy (measured
     2.1 %): the large-scale field along G(1), the reason it is not the default."""
     scene, base, _ = ot_runs
     c = base.carry
@@ -212,11 +220,12 @@ def test_divergence_free_field_unchanged(ot_runs):
 
 
 def test_run_with_project_every(ot_runs):
-    """Orszag-Tang to t = 0.021 (4 steps) with ``project_every=1``: the mean ε after each
-    step (history rows, taken before that chunk's projection) averages ≤ 0.6 of the run
-    without projection after the first step (measured 4.2e-4 against 1.2e-3: 0.35; equal
-    at the first: the lattice start is divergence-free); the steps and times are the
-    same and E_mag stays within 1e-3 of the unprojected run's (measured +2.3e-4)."""
+    """Orszag-Tang to t = 0.021 (3 one-step chunks) with ``project_every=1``: the mean ε
+    after each step (history rows, taken before that chunk's projection) averages ≤ 0.6 of
+    the run without projection after the first step (measured 6.2e-4 against 1.25e-3:
+    0.50; equal at the first: the lattice start is divergence-free); the steps and times
+    are the same and E_mag stays within 1e-3 of the unprojected run's (measured +2.4e-4).
+    """
     _, base, proj = ot_runs
     eps = lambda r: np.array([h["divB_mean"] for h in r.history])
     e0, e1 = eps(base), eps(proj)
@@ -232,7 +241,7 @@ def test_gradient_of_projected_magnetic_energy(blob):
     """d E_mag(projected B) / d(amplitude a of the blob's B_x, h_fact) by jax.grad through the
     density solve and the CG solve (implicit differentiation), against central differences
     (steps 1e-3 in a, 1e-5 in h_fact; float64; CG tol 1e-12): agreement to 1e-6 relative
-    in a (measured 1.4e-12: E_mag is quadratic in a) and 1e-7 in h_fact (measured 4.6e-9,
+    in a (measured 5.8e-13: E_mag is quadratic in a) and 1e-7 in h_fact (measured 2.9e-9,
     the O(δ²) truncation: 2.5e-7 at δ = 1e-4)."""
     scene = blob
     state0 = scene.state
@@ -269,6 +278,7 @@ def test_bad_inputs_raise(blob, ot_runs):
     for bad in (-1, 1.5, True):
         with pytest.raises(ValueError, match="project_every"):
             driver.run(scene, 0.1, project_every=bad)
+
 
 
 def test_benchmark_quick(tmp_path, monkeypatch, capsys):
