@@ -65,6 +65,7 @@ class RunResult:
     history: list = field(default_factory=list)  # per-chunk diagnostics
     wall_time: float = 0.0
     snapshots: list = field(default_factory=list)
+    projections: list = field(default_factory=list)  # per projection (``project_every``): ``Projection.rows``
 
     @property
     def state(self) -> State:
@@ -107,6 +108,14 @@ class RunInterrupted(KeyboardInterrupt):
 # Phantom's stability stop: a mean h|div B|/|B| above 0.1 (Tricco, Price & Bate 2016
 # recommend keeping it below 0.01)
 DIVB_LIMIT = 0.1
+
+# the projection between chunks (``run(project_every=N)``): the options of
+# ``projection.project_carry`` it uses where ``projection_options`` does not give them.
+# CG to 1e-3, mean-free: a step regrows more ∇·B than a tighter tolerance would leave
+# (2D Orszag-Tang at 64², t = 0.2: mean ε 5.9e-3, 3.8e-4 after the projection to 1e-3 or
+# to 1e-10 alike, 7.5e-4 one step later, 4.5e-3 ten steps later)
+PROJECTION_OPTIONS = dict(tol=1e-3)
+PROJECTION_KEYS = ("tol", "maxiter", "exact", "eps_tol", "reset_psi")
 
 
 class DivergenceError(SimulationError):
@@ -228,11 +237,31 @@ class StepLimit(Hook):
 
 
 class Projection(Hook):
-    """The field projected after each chunk (``projection.project_carry`` with its
-    defaults: the non-uniform part of ∇·B removed to 1e-10, ψ reset)."""
+    """The field projected after each chunk (``projection.project_carry`` with
+    ``options``, ``PROJECTION_OPTIONS`` where not given), CG started from the last
+    projection's φ (``phi0``), carried over by particle id (a step that rebuilds the
+    neighbour list may reorder the particles, ``Config.particle_order``).  The guess
+    saves little when the projections converge: the last φ is the potential of a
+    divergence removed already (2D Orszag-Tang at 64², projections 10 steps apart: 103
+    iterations against 109 from ψ = 0, 91 against 92).  ``rows``: per projection, the
+    step, time, CG iterations, ‖∇·B‖ (``ProjectionInfo.divB_before``, ``divB_after``),
+    the mean ε before and after, and E_mag before and after."""
+
+    def __init__(self, options=None):
+        self.options = {**PROJECTION_OPTIONS, **(options or {})}
+        self.phi_by_id = None
+        self.rows = []
 
     def after_chunk(self, carry, scene):
-        return projection.project_carry(carry, scene.params, scene.config)[0]
+        ids = carry.state.id
+        phi0 = None if self.phi_by_id is None else self.phi_by_id[ids]
+        new, info = projection.project_carry(carry, scene.params, scene.config, phi0=phi0, **self.options)
+        self.phi_by_id = jnp.zeros_like(info.phi).at[ids].set(info.phi)
+        self.rows.append(dict(step=int(carry.n_steps), time=float(carry.state.time), iterations=int(info.iterations),
+                              divB_before=float(info.divB_before), divB_after=float(info.divB_after),
+                              eps_mean_before=float(info.eps_mean_before), eps_mean_after=float(info.eps_mean_after),
+                              E_mag_before=float(info.E_mag_before), E_mag_after=float(info.E_mag_after)))
+        return new
 
 
 class Snapshots(Hook):
@@ -426,7 +455,8 @@ def run(scene: Scene, t_end: float, *, chunk_steps=50, max_steps: int = 1_000_00
         dt_min: float | None = None, progress: bool = False, snapshot_times=(), out_dir=None,
         on_chunk=None, initial: Carry | None = None, first_snapshot: int = 0, project_every: int = 0,
         hooks=(), checkpoint_every: float | None = None, checkpoint_dir=None,
-        divb_limit: float | None = DIVB_LIMIT, devices: int | None = None) -> RunResult:
+        divb_limit: float | None = DIVB_LIMIT, devices: int | None = None,
+        projection_options: dict | None = None) -> RunResult:
     """Run ``scene`` to ``t_end`` in jitted chunks of ``chunk_steps`` steps (an int, or a
     function of the prepared Carry giving it, e.g. from its first Δt).
 
@@ -440,9 +470,12 @@ def run(scene: Scene, t_end: float, *, chunk_steps=50, max_steps: int = 1_000_00
     (see ``restart``); then no snapshot is written at the start, and the intermediate ones
     are numbered from ``first_snapshot``.
     ``project_every`` = N > 0: chunks are N steps long and after each one (after its
-    history row and ``on_chunk``) the field is projected (``projection.project_carry``
-    with its defaults: the non-uniform part of ∇·B removed to 1e-10, ψ reset); a chunk
-    cut short by a snapshot time or ``t_end`` is projected too.
+    history row and ``on_chunk``) the field is projected (``Projection``:
+    ``projection.project_carry`` with ``projection_options``, a dict of its keyword
+    arguments ``tol``, ``maxiter``, ``exact``, ``eps_tol``, ``reset_psi``, over
+    ``PROJECTION_OPTIONS``; CG starts from the last projection's φ); a chunk cut short by
+    a snapshot time or ``t_end`` is projected too; ``RunResult.projections`` has a row per
+    projection.
     ``hooks``: more ``Hook`` objects, called after ``on_chunk`` (module docstring).  With
     ``on_chunk`` or a hook that keeps carries (``Hook.keeps_carry``) the chunks do not
     reuse the carry's buffers, so the carry
@@ -488,6 +521,19 @@ def run(scene: Scene, t_end: float, *, chunk_steps=50, max_steps: int = 1_000_00
         raise ValueError(f"run: chunk_steps={chunk_steps!r} must be a positive int")
     if isinstance(project_every, bool) or not isinstance(project_every, int) or project_every < 0:
         raise ValueError(f"run: project_every={project_every!r} must be an int >= 0 (0: no projection)")
+    if projection_options is not None:
+        if not project_every:
+            raise ValueError("run: projection_options is given but project_every is 0 (no projection)")
+        if not isinstance(projection_options, dict):
+            raise ValueError(f"run: projection_options={projection_options!r} must be a dict of "
+                             "projection.project_carry's keyword arguments")
+        unknown = sorted(set(projection_options) - set(PROJECTION_KEYS))
+        if unknown:
+            raise ValueError(f"run: projection_options has unknown keys {unknown}; allowed: {list(PROJECTION_KEYS)}")
+        try:
+            projection.check_options(scene.config, **{**PROJECTION_OPTIONS, **projection_options})
+        except ValueError as err:
+            raise ValueError(f"run: projection_options: {err}") from None
     if on_chunk is not None and not callable(on_chunk):
         raise ValueError(f"run: on_chunk={on_chunk!r} must be a function of the carry or None")
     if isinstance(first_snapshot, bool) or not isinstance(first_snapshot, (int, np.integer)) or first_snapshot < 0:
@@ -523,11 +569,12 @@ def run(scene: Scene, t_end: float, *, chunk_steps=50, max_steps: int = 1_000_00
     with mesh_context as mesh:
         return _run_on(scene, initial, mesh, t_end, chunk_steps, max_steps, dt_min, progress, snapshot_times,
                        out_dir, on_chunk, first_snapshot, project_every, hooks, checkpoint_every, checkpoint_dir,
-                       divb_limit)
+                       divb_limit, projection_options)
 
 
 def _run_on(scene, initial, mesh, t_end, chunk_steps, max_steps, dt_min, progress, snapshot_times, out_dir,
-            on_chunk, first_snapshot, project_every, hooks, checkpoint_every, checkpoint_dir, divb_limit):
+            on_chunk, first_snapshot, project_every, hooks, checkpoint_every, checkpoint_dir, divb_limit,
+            projection_options=None):
     """``run`` after its checks, on the particle mesh ``mesh`` (None: one device)."""
     t0 = time.perf_counter()
     n = scene.state.n
@@ -561,8 +608,10 @@ def _run_on(scene, initial, mesh, t_end, chunk_steps, max_steps, dt_min, progres
     if on_chunk is not None:
         chain.append(Callback(on_chunk))
     chain += [*hooks, StepLimit(max_steps, t_end)]
+    projector = None
     if project_every:
-        chain.append(Projection())
+        projector = Projection(projection_options)
+        chain.append(projector)
     snapshots = None
     if out_dir is not None:
         snapshots = Snapshots(out_dir, [t for t in targets if t < t_end], first_snapshot, dt_min,
@@ -574,8 +623,11 @@ def _run_on(scene, initial, mesh, t_end, chunk_steps, max_steps, dt_min, progres
         chain.append(checkpoints)
     signals = _Signals()
     try:
-        return _chunks(scene, carry, targets, chain, history, snapshots, checkpoints, signals, chunk, donate,
-                       dt_min, chunk_steps, divb_limit, out_dir, t_end, t0)
+        result = _chunks(scene, carry, targets, chain, history, snapshots, checkpoints, signals, chunk, donate,
+                         dt_min, chunk_steps, divb_limit, out_dir, t_end, t0)
+        if projector is not None:
+            result.projections = projector.rows
+        return result
     finally:
         signals.restore()
 

@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 from helpers import tight_h
 
-from spmhd_jax import driver, integrate, operators, projection, setups
+from spmhd_jax import driver, integrate, operators, ordering, projection, setups
 
 T_OT = 0.021         # 3 steps of the 24² Orszag-Tang run
 
@@ -225,7 +225,8 @@ def test_run_with_project_every(ot_runs):
     the run without projection after the first step (measured 6.2e-4 against 1.25e-3:
     0.50; equal at the first: the lattice start is divergence-free); the steps and times
     are the same and E_mag stays within 1e-3 of the unprojected run's (measured +2.4e-4).
-    """
+    ``RunResult.projections`` has one row per chunk, each lowering the mean ε (measured
+    8.4e-4 → 2.7e-4 at the first; ``driver.PROJECTION_OPTIONS``: tol 1e-3, mean-free)."""
     _, base, proj = ot_runs
     eps = lambda r: np.array([h["divB_mean"] for h in r.history])
     e0, e1 = eps(base), eps(proj)
@@ -235,6 +236,28 @@ def test_run_with_project_every(ot_runs):
     assert float(proj.state.time) == float(base.state.time)
     E0, E1 = base.history[-1]["E_mag"], proj.history[-1]["E_mag"]
     assert abs(E1 / E0 - 1) < 1e-3, (E0, E1)
+    assert [p["step"] for p in proj.projections] == [h["step"] for h in proj.history]
+    for p in proj.projections[1:]:
+        assert p["iterations"] > 0 and p["eps_mean_after"] < p["eps_mean_before"]
+
+
+def test_projection_hook_carries_phi_by_id(ot_runs):
+    """``driver.Projection`` starts CG from the last projection's φ, matched by particle
+    id: projecting the same state again with its particles in reverse order takes 0
+    iterations (the guess is the solution, and ‖∇·B‖ after is the first projection's to
+    1e-6) where the first took 100 or more (measured 214, tol 1e-6)."""
+    scene, base, _ = ot_runs
+    c = base.carry
+    hook = driver.Projection(dict(tol=1e-6))
+    hook.after_chunk(c, scene)
+    state = ordering.permute(c.state, jnp.arange(c.state.n - 1, -1, -1, dtype=jnp.int32))
+    reversed_carry = integrate.start_compiled(state, scene.params, scene.config,
+                                              integrate.allocate_neighbours(state, scene.config))
+    hook.after_chunk(reversed_carry, scene)
+    first, second = hook.rows
+    assert first["iterations"] >= 100, first
+    assert second["iterations"] == 0, second
+    assert second["divB_after"] == pytest.approx(first["divB_after"], rel=1e-6)
 
 
 def test_gradient_of_projected_magnetic_energy(blob):
@@ -262,8 +285,10 @@ def test_gradient_of_projected_magnetic_energy(blob):
 
 
 def test_bad_inputs_raise(blob, ot_runs):
-    """tol outside (0, 1), maxiter not a positive int, a config without MHD, and a bad
-    ``project_every`` raise ValueError naming the parameter, before any compilation."""
+    """tol outside (0, 1), maxiter not a positive int, a config without MHD, a bad
+    ``project_every`` and bad ``projection_options`` (an unknown key, a bad value, given
+    without ``project_every``) raise ValueError naming the parameter, before any
+    compilation."""
     scene = blob
     ot_scene, base, _ = ot_runs
     for kwargs, name in ((dict(tol=0.0), "tol"), (dict(tol=1.5), "tol"), (dict(tol=float("nan")), "tol"),
@@ -278,7 +303,12 @@ def test_bad_inputs_raise(blob, ot_runs):
     for bad in (-1, 1.5, True):
         with pytest.raises(ValueError, match="project_every"):
             driver.run(scene, 0.1, project_every=bad)
-
+    for kwargs, name in ((dict(project_every=1, projection_options=dict(tolerance=1e-3)), "tolerance"),
+                         (dict(project_every=1, projection_options=dict(tol=2.0)), "tol"),
+                         (dict(project_every=1, projection_options=dict(exact=1)), "exact"),
+                         (dict(projection_options=dict(tol=1e-3)), "project_every")):
+        with pytest.raises(ValueError, match=name):
+            driver.run(scene, 0.1, **kwargs)
 
 
 def test_benchmark_quick(tmp_path, monkeypatch, capsys):
