@@ -74,12 +74,13 @@ orthogonal to S·1, with the projector applied on both sides of A so that A stay
 symmetric), which is the orthogonal projection of B* onto the fields whose D(B) is
 uniform.  All its non-uniform part is removed (to ``tol``); its volume mean, which no
 field near B* can remove, is left.  On a lattice G(1) = 0, <1, D(B*)> = 0, and the two
-coincide (the divergence-advection blob: ‖D(B)‖ falls from 0.23 to 8e-12 either way).
+coincide (the divergence-advection blob: ‖D(B)‖ falls from 0.23 to 2e-11 either way).
 With ``exact=True`` the constant's mode is A's smallest eigenvalue (|G(1)|²_V/V for
 S·1 itself, 0.4 on the 128² field against 0.06 for the mode) and holds 9 % of b there,
 the uniform part of ∇·B; CG is deflated by S·1 (Saad et al. 2000: the start solves
 for it, and the search directions are kept A-orthogonal to it), which takes the
-iterations to 10⁻³ from 536 to 370 (the exact eigenvector would give 215).
+iterations to 10⁻³ from 536 to 370 (in a float64 prototype without Jacobi, 642 → 421;
+the exact eigenvector gives 215, the lowest ten 89).
 
 Energy.  B = B* - G(φ) is the <,>-orthogonal projection of B* onto the constraint set
 (D(B) = 0, or D(B) uniform: the adjoint of the constraint operator is then -G on
@@ -203,8 +204,9 @@ class PairWeights(eqx.Module):
 
     negative (``laplacian_diagonal`` computes it in a pair loop where no weights are kept).
 
-    Memory: 2 K d N floats of the state's precision and K N int32 (``weights_bytes``), e.g.
-    21 MB at 128² in 2D (K = 40); ``solve`` keeps them only below ``WEIGHTS_BUDGET``."""
+    Memory: 2 K d N floats of the state's precision and K N int32, e.g. 21 MB at 128² in
+    2D (K = 37), and the scaled copy the iterations apply (``_scaled``; float32: 32 MB in
+    all, ``weights_bytes``); ``solve`` keeps them only below ``WEIGHTS_BUDGET``."""
 
     j: jnp.ndarray       # (K, N) int32: b = j_ak (a itself for padding)
     w: jnp.ndarray       # (K, d, N)
