@@ -5,8 +5,8 @@ parameters (``spmhd_jax.setups.mhd_rotor``, ``orszag_tang``, ``mhd_blast``), run
 Athena++ build for that problem at ``--cells`` cells across x, reads its VTK output at
 the end time, block-averages ρ and the magnetic pressure B²/2 (of the cell-centred
 field) to ``--store`` cells across x (float32) and writes
-``spmhd_jax/data/<problem>_t<t_end>.npz`` in the format ``spmhd_jax.grid_reference``
-reads (``spmhd_jax/data/README.md``): arrays ``rho`` and ``pmag`` of shape (ny, nx)
+``spmhd_jax/data/<problem>_t<t_end>.npz`` in the format of
+``spmhd_jax/data/README.md``: arrays ``rho`` and ``pmag`` of shape (ny, nx)
 (row j is y, column i is x, cell averages), ``lo``, ``hi`` (the box in the package
 setup's coordinates), scalars ``time``, ``gamma``; ``metadata``, a JSON string.
 
