@@ -340,7 +340,7 @@ def _advance(go, scene, t_end, out, args, name, label):
     try:
         result = go(progress=args.progress, snapshot_times=times, out_dir=out, chunk_steps=steps,
                     hooks=[timer, start], checkpoint_every=args.checkpoint_every, divb_limit=args.divb_limit,
-                    devices=n_devices)
+                    devices=n_devices, snapshot_fields=args.snapshot_fields, compress_snapshots=args.compress)
     except SimulationError as err:
         _readable([err.snapshot])
         raise
@@ -433,10 +433,11 @@ def _plot(args) -> int:
             a = io.snapshot_arrays(snap)
             q = plot.field_values(a, args.field)
             fig, ax = plot.plt.subplots(figsize=(6, 4))
-            ax.plot(a["x"][:, 0], q, ".", ms=2)
+            ax.plot(a["x"][:, 0], q, ".", ms=3)
             ax.set_xlabel("x")
-            ax.set_ylabel(plot.FIELD_LABELS.get(args.field, args.field))
+            ax.set_ylabel(plot.field_label(args.field))
             ax.set_title(f"t = {a['time']:.3g}")
+            ax.grid(True, alpha=0.3)
             fig.tight_layout()
             fig.savefig(path, dpi=120)
             plot.plt.close(fig)
@@ -474,6 +475,12 @@ def argument_parser() -> argparse.ArgumentParser:
         p.add_argument("--snapshots", type=int, default=0, help="number of intermediate snapshots, evenly spaced")
         p.add_argument("--snapshot-every", type=float, default=None, metavar="DT",
                        help="an intermediate snapshot every DT of simulated time (instead of --snapshots)")
+        p.add_argument("--snapshot-fields", choices=("full", "minimal"), default="full",
+                       help="what the snapshots at the start and at the snapshot times hold: 'full' (default: "
+                            "restart data included) or 'minimal' (x, v, B, rho, u, h, m, psi: enough to plot, "
+                            "not to restart); snap_final.npz and the checkpoints are always complete")
+        p.add_argument("--compress", action="store_true",
+                       help="write every snapshot zip-compressed (smaller, slower to write)")
         p.add_argument("--diagnostics-every", type=int, default=None, metavar="N",
                        help="steps per chunk, after each of which a history row is taken "
                             "(default: 50, fewer for a short run so that it has about ten rows)")
@@ -549,10 +556,13 @@ def main(argv=None):
     except RunInterrupted as err:   # SIGTERM or SIGINT: the restart snapshot is written
         print(f"spmhd: {err}", file=sys.stderr)
         return 128 + int(err.signum)
-    except SnapshotWriteError as err:
+    except SnapshotWriteError as err:   # the process ends: the state in memory is lost
         if args.debug:
             raise
-        print(f"spmhd: {err}", file=sys.stderr)
+        why = err.error.strerror or str(err.error)
+        print(f"spmhd: run stopped: writing snapshot {err.path} failed ({why}); the earlier snapshots are intact: "
+              f"free space (or choose another --out), then resume with: spmhd restart {Path(err.path).parent} "
+              "--t-end T", file=sys.stderr)
         return 1
     except (ValueError, OSError) as err:
         if args.debug:
@@ -561,5 +571,18 @@ def main(argv=None):
         return 2
 
 
+def entry():
+    """The ``spmhd`` command: ``main`` of the process's arguments.  A single process
+    then ends at once (``os._exit``, after flushing its output), skipping the
+    interpreter's teardown of JAX, numba and matplotlib (about 0.6 s); a process of a
+    ``jax.distributed`` run exits normally, so that its exit handlers leave the run."""
+    code = main()
+    if "--coordinator" not in sys.argv[1:]:
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(0 if code is None else code if isinstance(code, int) else 1)
+    return code
+
+
 if __name__ == "__main__":
-    raise SystemExit(main())
+    raise SystemExit(entry())

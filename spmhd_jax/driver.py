@@ -48,7 +48,8 @@ import numpy as np
 
 from . import devices as particle_mesh
 from . import diagnostics, integrate, io, projection
-from .carry import DIVB_RUNAWAY, H_EXCEEDS_BOX, NEIGHBOUR_OVERFLOW, NEIGHBOUR_STALE, OK, Carry, SimulationError, make_status
+from .carry import (DIVB_RUNAWAY, H_EXCEEDS_BOX, NEIGHBOUR_OVERFLOW, NEIGHBOUR_STALE, OK, Carry, SimulationError,
+                    make_status, ordered)
 from .config import check_params
 from .rates import Fluid
 from .scene import Scene
@@ -65,6 +66,7 @@ class RunResult:
     history: list = field(default_factory=list)  # per-chunk diagnostics
     wall_time: float = 0.0
     snapshots: list = field(default_factory=list)
+    projections: list = field(default_factory=list)  # per projection (``project_every``): ``Projection.rows``
 
     @property
     def state(self) -> State:
@@ -108,31 +110,42 @@ class RunInterrupted(KeyboardInterrupt):
 # recommend keeping it below 0.01)
 DIVB_LIMIT = 0.1
 
+# the projection between chunks (``run(project_every=N)``): the options of
+# ``projection.project_carry`` it uses where ``projection_options`` does not give them.
+# CG to 1e-3, mean-free: a step regrows more ∇·B than a tighter tolerance would leave
+# (2D Orszag-Tang at 64², t = 0.2: mean ε 5.9e-3, 3.8e-4 after the projection to 1e-3 or
+# to 1e-10 alike, 7.5e-4 one step later, 4.5e-3 ten steps later)
+PROJECTION_OPTIONS = dict(tol=1e-3)
+PROJECTION_KEYS = ("tol", "maxiter", "exact", "eps_tol", "reset_psi")
+
 
 class DivergenceError(SimulationError):
-    """A step whose mean ε_divB = h|∇·B|/|B| (``diagnostics.divb_error``) exceeded the
+    """A step whose mean ε_divB = h|∇·B|/|B| (weighted by the magnetic energy,
+    ``diagnostics.field_weighted_divb_error``) exceeded the
     run's ``divb_limit`` (Status code ``DIVB_RUNAWAY``, its value the mean); ``last_good``
     is the state before that step (written to ``snapshot`` where the run has an
     ``out_dir``)."""
 
     def __init__(self, status, last_good, snapshot=None, limit: float = DIVB_LIMIT):
-        RuntimeError.__init__(self, f"run: mean divB error h|div B|/|B| = {float(status.value):.3g} exceeds "
+        RuntimeError.__init__(self, f"run: mean divB error h|div B|/|B| (weighted by |B|^2) = {float(status.value):.3g} exceeds "
                                     f"divb_limit={limit:g} at step {int(status.step)}, t={float(status.time):.6g}"
                                     + (f"; last good state written to {snapshot}" if snapshot else ""))
         self.status, self.last_good, self.snapshot, self.limit = status, last_good, snapshot, limit
         self.eps_mean = float(status.value)
 
 
-def write_restart(path, carry: Carry, scene: Scene, dt_min: float) -> str:
-    """``io.write_snapshot`` with an OSError turned into ``SnapshotWriteError``.  On
+def write_restart(path, carry: Carry, scene: Scene, dt_min: float, fields: str = "full",
+                  compress: bool = False) -> str:
+    """``io.write_snapshot`` (a complete restart snapshot unless ``fields="minimal"``,
+    zip-deflated if ``compress``) with an OSError turned into ``SnapshotWriteError``.  On
     several processes every process gathers the carry and process 0 writes it."""
     carry = particle_mesh.to_host(carry)
     if not particle_mesh.writes():
         return str(path)
     try:
-        return io.write_snapshot(path, carry, scene, dt_min)
+        return io.write_snapshot(path, carry, scene, dt_min, fields=fields, compress=compress)
     except OSError as err:
-        raise SnapshotWriteError(path, carry.in_id_order(), err) from err
+        raise SnapshotWriteError(path, ordered(carry), err) from err
 
 
 class Hook:
@@ -228,11 +241,31 @@ class StepLimit(Hook):
 
 
 class Projection(Hook):
-    """The field projected after each chunk (``projection.project_carry`` with its
-    defaults: the non-uniform part of ∇·B removed to 1e-10, ψ reset)."""
+    """The field projected after each chunk (``projection.project_carry`` with
+    ``options``, ``PROJECTION_OPTIONS`` where not given), CG started from the last
+    projection's φ (``phi0``), carried over by particle id (a step that rebuilds the
+    neighbour list may reorder the particles, ``Config.particle_order``).  The guess
+    saves little when the projections converge: the last φ is the potential of a
+    divergence removed already (2D Orszag-Tang at 64², projections 10 steps apart: 103
+    iterations against 109 from ψ = 0, 91 against 92).  ``rows``: per projection, the
+    step, time, CG iterations, ‖∇·B‖ (``ProjectionInfo.divB_before``, ``divB_after``),
+    the mean ε before and after, and E_mag before and after."""
+
+    def __init__(self, options=None):
+        self.options = {**PROJECTION_OPTIONS, **(options or {})}
+        self.phi_by_id = None
+        self.rows = []
 
     def after_chunk(self, carry, scene):
-        return projection.project_carry(carry, scene.params, scene.config)[0]
+        ids = carry.state.id
+        phi0 = None if self.phi_by_id is None else self.phi_by_id[ids]
+        new, info = projection.project_carry(carry, scene.params, scene.config, phi0=phi0, **self.options)
+        self.phi_by_id = jnp.zeros_like(info.phi).at[ids].set(info.phi)
+        self.rows.append(dict(step=int(carry.n_steps), time=float(carry.state.time), iterations=int(info.iterations),
+                              divB_before=float(info.divB_before), divB_after=float(info.divB_after),
+                              eps_mean_before=float(info.eps_mean_before), eps_mean_after=float(info.eps_mean_after),
+                              E_mag_before=float(info.E_mag_before), E_mag_after=float(info.E_mag_after)))
+        return new
 
 
 class Snapshots(Hook):
@@ -240,23 +273,27 @@ class Snapshots(Hook):
     ``snap_00000.npz`` at the start if ``at_start``; one numbered from ``first`` on
     (counting the one at the start) after the chunk that reaches each of ``times``;
     ``snap_final.npz`` at the end; ``snap_last_good.npz`` on failure (its path:
-    ``last_good``).  ``paths``: the snapshots written, in order."""
+    ``last_good``).  The numbered ones hold ``fields`` ("full" or "minimal"); the final
+    and last-good ones are always complete restart snapshots; ``compress``: all of them
+    zip-deflated.  ``paths``: the snapshots written, in order."""
 
-    def __init__(self, out_dir, times, first: int, dt_min: float, at_start: bool):
+    def __init__(self, out_dir, times, first: int, dt_min: float, at_start: bool, fields: str = "full",
+                 compress: bool = False):
         self.out_dir, self.times, self.first, self.dt_min, self.at_start = out_dir, list(times), first, dt_min, at_start
+        self.fields, self.compress = fields, compress
         self.paths, self.last_good, self.reached = [], None, 0
 
-    def _write(self, name, carry, scene):
-        return write_restart(io.snapshot_path(self.out_dir, name), carry, scene, self.dt_min)
+    def _write(self, name, carry, scene, fields="full"):
+        return write_restart(io.snapshot_path(self.out_dir, name), carry, scene, self.dt_min, fields, self.compress)
 
     def _at_times(self, carry, scene):
         while self.reached < len(self.times) and float(carry.state.time) >= self.times[self.reached]:
-            self.paths.append(self._write(self.first + len(self.paths), carry, scene))
+            self.paths.append(self._write(self.first + len(self.paths), carry, scene, self.fields))
             self.reached += 1
 
     def init(self, carry, scene):
         if self.at_start:
-            self.paths.append(self._write(0, carry, scene))
+            self.paths.append(self._write(0, carry, scene, self.fields))
         self._at_times(carry, scene)
 
     def after_chunk(self, carry, scene):
@@ -279,15 +316,16 @@ class Checkpoints(Hook):
     at the end.  Each is written complete to ``checkpoint.npz.tmp`` first; then the one
     before becomes ``checkpoint_prev.npz`` and the new one ``checkpoint.npz`` (renames),
     so a complete checkpoint exists at every moment.  The one at the end is not written
-    again where the last chunk's is already at the end.  ``paths``: those written."""
+    again where the last chunk's is already at the end.  ``compress``: zip-deflated.
+    ``paths``: those written."""
 
-    def __init__(self, directory, every: float, dt_min: float):
-        self.directory, self.every, self.dt_min = Path(directory), every, dt_min
+    def __init__(self, directory, every: float, dt_min: float, compress: bool = False):
+        self.directory, self.every, self.dt_min, self.compress = Path(directory), every, dt_min, compress
         self.paths = []
 
     def write(self, carry, scene) -> str:
         final, tmp = self.directory / CHECKPOINT, self.directory / (CHECKPOINT + ".tmp")
-        write_restart(tmp, carry, scene, self.dt_min)
+        write_restart(tmp, carry, scene, self.dt_min, compress=self.compress)
         if particle_mesh.writes():
             try:
                 if final.exists():
@@ -426,7 +464,8 @@ def run(scene: Scene, t_end: float, *, chunk_steps=50, max_steps: int = 1_000_00
         dt_min: float | None = None, progress: bool = False, snapshot_times=(), out_dir=None,
         on_chunk=None, initial: Carry | None = None, first_snapshot: int = 0, project_every: int = 0,
         hooks=(), checkpoint_every: float | None = None, checkpoint_dir=None,
-        divb_limit: float | None = DIVB_LIMIT, devices: int | None = None) -> RunResult:
+        divb_limit: float | None = DIVB_LIMIT, devices: int | None = None, snapshot_fields: str = "full",
+        compress_snapshots: bool = False, projection_options: dict | None = None) -> RunResult:
     """Run ``scene`` to ``t_end`` in jitted chunks of ``chunk_steps`` steps (an int, or a
     function of the prepared Carry giving it, e.g. from its first Δt).
 
@@ -440,9 +479,12 @@ def run(scene: Scene, t_end: float, *, chunk_steps=50, max_steps: int = 1_000_00
     (see ``restart``); then no snapshot is written at the start, and the intermediate ones
     are numbered from ``first_snapshot``.
     ``project_every`` = N > 0: chunks are N steps long and after each one (after its
-    history row and ``on_chunk``) the field is projected (``projection.project_carry``
-    with its defaults: the non-uniform part of ∇·B removed to 1e-10, ψ reset); a chunk
-    cut short by a snapshot time or ``t_end`` is projected too.
+    history row and ``on_chunk``) the field is projected (``Projection``:
+    ``projection.project_carry`` with ``projection_options``, a dict of its keyword
+    arguments ``tol``, ``maxiter``, ``exact``, ``eps_tol``, ``reset_psi``, over
+    ``PROJECTION_OPTIONS``; CG starts from the last projection's φ); a chunk cut short by
+    a snapshot time or ``t_end`` is projected too; ``RunResult.projections`` has a row per
+    projection.
     ``hooks``: more ``Hook`` objects, called after ``on_chunk`` (module docstring).  With
     ``on_chunk`` or a hook that keeps carries (``Hook.keeps_carry``) the chunks do not
     reuse the carry's buffers, so the carry
@@ -457,7 +499,8 @@ def run(scene: Scene, t_end: float, *, chunk_steps=50, max_steps: int = 1_000_00
     signal ends the process at once.  A signal during the last chunk lets the run end as
     usual.
     ``divb_limit`` (default ``DIVB_LIMIT`` = 0.1, Phantom's): a step after which the mean
-    ε_divB = h|∇·B|/|B| exceeds it is not taken and the run stops with ``DivergenceError``
+    ε_divB = h|∇·B|/|B| (weighted by the magnetic energy,
+    ``diagnostics.field_weighted_divb_error``) exceeds it is not taken and the run stops with ``DivergenceError``
     (the state before it written as ``snap_last_good.npz``); None: no check; no check
     either without a field or where B comes from potentials (``Config.potential_field``).
     ``out_dir`` and ``checkpoint_dir`` must be writable and have room for the planned
@@ -465,6 +508,10 @@ def run(scene: Scene, t_end: float, *, chunk_steps=50, max_steps: int = 1_000_00
     a write that fails during the run raises ``SnapshotWriteError``.
     ``scene.params`` are checked against their declared ranges first
     (``config.check_params``: a one-line ValueError naming the parameter).
+    ``snapshot_fields`` = "minimal": the snapshots at the start and at ``snapshot_times``
+    hold only ``io.MINIMAL_ARRAYS`` (for plots; they cannot be restarted from), the final,
+    last-good, interrupted and checkpoint ones stay complete; ``compress_snapshots``:
+    every snapshot zip-deflated (``io.write_snapshot``).
     ``devices`` = D: the run is decomposed over a particle mesh of the first D of
     ``jax.devices()`` (``spmhd_jax.devices``; the same bits as on one device; the returned
     carry's arrays then live on those devices); None: ``devices.choose`` (every device
@@ -488,6 +535,19 @@ def run(scene: Scene, t_end: float, *, chunk_steps=50, max_steps: int = 1_000_00
         raise ValueError(f"run: chunk_steps={chunk_steps!r} must be a positive int")
     if isinstance(project_every, bool) or not isinstance(project_every, int) or project_every < 0:
         raise ValueError(f"run: project_every={project_every!r} must be an int >= 0 (0: no projection)")
+    if projection_options is not None:
+        if not project_every:
+            raise ValueError("run: projection_options is given but project_every is 0 (no projection)")
+        if not isinstance(projection_options, dict):
+            raise ValueError(f"run: projection_options={projection_options!r} must be a dict of "
+                             "projection.project_carry's keyword arguments")
+        unknown = sorted(set(projection_options) - set(PROJECTION_KEYS))
+        if unknown:
+            raise ValueError(f"run: projection_options has unknown keys {unknown}; allowed: {list(PROJECTION_KEYS)}")
+        try:
+            projection.check_options(scene.config, **{**PROJECTION_OPTIONS, **projection_options})
+        except ValueError as err:
+            raise ValueError(f"run: projection_options: {err}") from None
     if on_chunk is not None and not callable(on_chunk):
         raise ValueError(f"run: on_chunk={on_chunk!r} must be a function of the carry or None")
     if isinstance(first_snapshot, bool) or not isinstance(first_snapshot, (int, np.integer)) or first_snapshot < 0:
@@ -510,6 +570,10 @@ def run(scene: Scene, t_end: float, *, chunk_steps=50, max_steps: int = 1_000_00
         raise ValueError(f"run: divb_limit={divb_limit!r} must be a positive number or None")
     if not scene.config.mhd or scene.config.potential_field:
         divb_limit = None
+    try:
+        io.check_snapshot_options(snapshot_fields, compress_snapshots)
+    except ValueError as err:
+        raise ValueError(f"run: {err}") from None
     size = snapshot_nbytes(scene)
     n_snaps = sum(1 for t in snapshot_times if float(scene.state.time) < float(t) < t_end) + 3
     if out_dir is not None:
@@ -523,11 +587,16 @@ def run(scene: Scene, t_end: float, *, chunk_steps=50, max_steps: int = 1_000_00
     with mesh_context as mesh:
         return _run_on(scene, initial, mesh, t_end, chunk_steps, max_steps, dt_min, progress, snapshot_times,
                        out_dir, on_chunk, first_snapshot, project_every, hooks, checkpoint_every, checkpoint_dir,
-                       divb_limit)
+                       divb_limit, snapshot_fields, compress_snapshots, projection_options)
+
+
+# every leaf copied, in one program
+_copied = jax.jit(lambda carry: jax.tree.map(jnp.copy, carry))
 
 
 def _run_on(scene, initial, mesh, t_end, chunk_steps, max_steps, dt_min, progress, snapshot_times, out_dir,
-            on_chunk, first_snapshot, project_every, hooks, checkpoint_every, checkpoint_dir, divb_limit):
+            on_chunk, first_snapshot, project_every, hooks, checkpoint_every, checkpoint_dir, divb_limit,
+            snapshot_fields="full", compress_snapshots=False, projection_options=None):
     """``run`` after its checks, on the particle mesh ``mesh`` (None: one device)."""
     t0 = time.perf_counter()
     n = scene.state.n
@@ -547,7 +616,7 @@ def _run_on(scene, initial, mesh, t_end, chunk_steps, max_steps, dt_min, progres
     donate = on_chunk is None and not any(h.keeps_carry for h in hooks)
     chunk = integrate.advance_in_place if donate else integrate.advance
     if donate:
-        carry = jax.tree.map(jnp.copy, carry)
+        carry = _copied(carry)
     if dt_min is None:
         dt_min = 1e-10 * float(carry.dt)
     # targets in the state's precision: a float32 run must be able to reach them exactly
@@ -561,21 +630,27 @@ def _run_on(scene, initial, mesh, t_end, chunk_steps, max_steps, dt_min, progres
     if on_chunk is not None:
         chain.append(Callback(on_chunk))
     chain += [*hooks, StepLimit(max_steps, t_end)]
+    projector = None
     if project_every:
-        chain.append(Projection())
+        projector = Projection(projection_options)
+        chain.append(projector)
     snapshots = None
     if out_dir is not None:
         snapshots = Snapshots(out_dir, [t for t in targets if t < t_end], first_snapshot, dt_min,
-                              at_start=bool(snapshot_times) and initial is None)
+                              at_start=bool(snapshot_times) and initial is None, fields=snapshot_fields,
+                              compress=compress_snapshots)
         chain.append(snapshots)
     checkpoints = None
     if checkpoint_every is not None:
-        checkpoints = Checkpoints(checkpoint_dir, checkpoint_every, dt_min)
+        checkpoints = Checkpoints(checkpoint_dir, checkpoint_every, dt_min, compress=compress_snapshots)
         chain.append(checkpoints)
     signals = _Signals()
     try:
-        return _chunks(scene, carry, targets, chain, history, snapshots, checkpoints, signals, chunk, donate,
-                       dt_min, chunk_steps, divb_limit, out_dir, t_end, t0)
+        result = _chunks(scene, carry, targets, chain, history, snapshots, checkpoints, signals, chunk, donate,
+                         dt_min, chunk_steps, divb_limit, out_dir, t_end, t0)
+        if projector is not None:
+            result.projections = projector.rows
+        return result
     finally:
         signals.restore()
 
@@ -617,8 +692,8 @@ def _chunks(scene, carry, targets, chain, history, snapshots, checkpoints, signa
                     hook.fail(carry, scene)
                 snapshot = None if snapshots is None else snapshots.last_good
                 if code == DIVB_RUNAWAY:
-                    raise DivergenceError(carry.status, carry.state.in_id_order(), snapshot, divb_limit)
-                raise SimulationError(carry.status, carry.state.in_id_order(), snapshot)
+                    raise DivergenceError(carry.status, ordered(carry.state), snapshot, divb_limit)
+                raise SimulationError(carry.status, ordered(carry.state), snapshot)
             retries = 0
             for hook in chain:
                 carry = hook.after_chunk(carry, scene)
@@ -626,13 +701,14 @@ def _chunks(scene, carry, targets, chain, history, snapshots, checkpoints, signa
                 if checkpoints is not None:
                     path = checkpoints.paths[-1] if checkpoints.at == int(carry.n_steps) else checkpoints.write(carry, scene)
                 elif out_dir is not None:
-                    path = write_restart(io.snapshot_path(out_dir, "interrupted"), carry, scene, dt_min)
+                    path = write_restart(io.snapshot_path(out_dir, "interrupted"), carry, scene, dt_min,
+                                         compress=snapshots.compress)
                 else:
                     path = None
-                raise RunInterrupted(path, signals.signum, carry.in_id_order(), t_end)
+                raise RunInterrupted(path, signals.signum, ordered(carry), t_end)
     for hook in chain:
         hook.close(carry, scene)
-    return RunResult(carry=carry.in_id_order(), history=history.rows, wall_time=time.perf_counter() - t0,
+    return RunResult(carry=ordered(carry), history=history.rows, wall_time=time.perf_counter() - t0,
                      snapshots=[] if snapshots is None else snapshots.paths)
 
 

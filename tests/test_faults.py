@@ -173,7 +173,7 @@ def test_divergence_guard_stops_at_the_step_that_crosses_the_limit(tmp_path):
     _, good, _ = io.restart(err.snapshot)
     assert int(good.n_steps) == int(err.status.step) - 1 > 2
     assert float(good.state.time) == float(err.last_good.time) == float(err.status.time)
-    assert 0.005 < float(np.mean(diagnostics.divb_error(good.state, good.fluid, good.rates))) <= 0.01
+    assert 0.005 < float(diagnostics.field_weighted_divb_error(good.state, good.fluid, good.rates)) <= 0.01
 
 
 def test_divergence_guard_is_on_by_default_at_phantoms_limit():
@@ -346,5 +346,6 @@ def test_a_full_disk_ends_the_cli_run_in_one_line_with_the_snapshot_before(tmp_p
     err = capsys.readouterr().err
     assert rc == 1 and err.count("\n") == 1 and err.startswith("spmhd: "), err
     assert "snap_00001.npz failed (No space left on device)" in err
+    assert f"resume with: spmhd restart {out} --t-end T" in err and "SnapshotWriteError" not in err
     assert sorted(p.name for p in out.iterdir()) == ["snap_00000.npz"]
     assert io.load_snapshot(out / "snap_00000.npz")["time"] == 0.0
