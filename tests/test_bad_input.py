@@ -163,6 +163,7 @@ API_CASES = {
     "kernel a number": (lambda tmp: setups.make_scene("shocktube", kernel=3), "kernel=3 is not a valid str"),
     "gamma a string": (lambda tmp: setups.make_scene("shocktube", gamma="abc"), "gamma='abc' is not a valid float"),
     "t_end negative": (lambda tmp: setups.make_scene("shocktube", t_end=-1.0), "t_end=-1.0"),
+    "tube mass rule": (lambda tmp: setups.make_scene("shocktube", mass="lattice"), "mass='lattice'"),
     "too big for memory": (lambda tmp: setups.make_scene("orszag-tang", nx=100000), "need about"),
     "estimate of a bad key": (lambda tmp: setups.estimate("orszag-tang", ndim=5), "ndim=5"),
     "run to a negative time": (_run(t_end=-1.0), "t_end=-1.0 must be a finite number after the start time"),

@@ -122,16 +122,31 @@ EXPECTED_FILE = {"brio-wu-gamma2": "brio_wu_gamma2_t0.1.npz", "rj-5a": "brio_wu_
                     for p in ("rj-1a", "rj-1b", "rj-2a", "rj-2b", "rj-3a", "rj-4a", "rj-4b", "rj-4c", "rj-4d")}}
 
 
+def _l1_rho_1d_3d(preset, **kw_3d):
+    errs = {}
+    for ndim in (1, 3):
+        scene = setups.make_scene("shocktube", preset=preset, nx=100, ndim=ndim, boundary="fixed",
+                                  **(kw_3d if ndim == 3 else {}))
+        result = driver.run(scene, scene.meta["t_end"], chunk_steps=200)
+        errs[ndim] = shocktube_scene.l1_errors(result, scene)["rho"]
+    return errs
+
+
 @pytest.mark.slow
 def test_brio_wu_in_3d_is_as_accurate_as_in_1d():
     """nx = 100 with boundary particles along x, the default lattice in 3D (32,000
-    particles, 6 min on 2 cores).  Measured L1(ρ): 1D 1.94e-2, 3D 1.29e-2."""
-    errs = {}
-    for ndim in (1, 3):
-        scene = setups.make_scene("shocktube", preset="brio-wu", nx=100, ndim=ndim, boundary="fixed")
-        result = driver.run(scene, scene.meta["t_end"], chunk_steps=200)
-        errs[ndim] = shocktube_scene.l1_errors(result, scene)["rho"]
-    assert errs[3] < 1.5 * errs[1] and errs[1] < 1.3 * 1.94e-2, errs
+    particles, 3 min on 2 cores).  Measured L1(ρ): 1D 1.90e-2, 3D 1.12e-2."""
+    errs = _l1_rho_1d_3d("brio-wu")
+    assert errs[3] < 1.5 * errs[1] and errs[1] < 1.3 * 1.90e-2, errs
+
+
+@pytest.mark.slow
+def test_ryu_jones_2a_in_3d_is_within_one_and_a_half_times_1d():
+    """nx = 100, boundaries along x, the close_packed lattice in 3D (layers parallel to
+    the interface; 14,560 particles, 1 min).  Measured L1(ρ): 1D 9.34e-3, 3D 1.09e-2
+    (1.16×); on the default close_packed_x lattice 1.40e-2 (1.50×, docs/validation.md)."""
+    errs = _l1_rho_1d_3d("rj-2a", lattice="close_packed")
+    assert errs[3] < 1.5 * errs[1] and errs[1] < 1.2 * 9.34e-3, errs
 
 
 @pytest.mark.parametrize("preset", sorted(EXPECTED_FILE))

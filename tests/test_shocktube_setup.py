@@ -418,6 +418,35 @@ def test_colliding_flows_tube_is_refused():
     assert setups.make_scene("shocktube", preset="rj-1a", nx=8).config.boundary_x == (-0.5, 0.5)
 
 
+@pytest.mark.parametrize("ndim, lattice, preset", [(1, "cubic", "rj-2a"), (3, "close_packed_x", "rj-2a"),
+                                                    (3, "cubic", "sod"), (2, "close_packed_x", "brio-wu")])
+def test_undisturbed_states_start_at_their_summation_density(ndim, lattice, preset):
+    """mass='summation' (the default) scales the equal masses by the left lattice's
+    summation factor: the solved density of the undisturbed left state is rho_L to
+    round-off, where mass='volume' (m = rho_L V_L) leaves it 0.29 % low on the 3D
+    close-packed lattice and 0.18 % high in 1D (M4, h_fact 1.2).  The right lattice,
+    of the same shape but for 2D close_packed_x, is within 2e-4 of rho_R."""
+    from spmhd_jax import driver
+
+    medians = {}
+    for mass in ("summation", "volume"):
+        scene = setups.make_scene("shocktube", preset=preset, nx=12, ndim=ndim, lattice=lattice, mass=mass,
+                                  boundary="fixed")
+        x = np.asarray(scene.state.x)[:, 0]
+        rho = np.asarray(driver.run(scene, 1e-12).fluid.rho)
+        medians[mass] = [float(np.median(rho[(x > -0.35) & (x < -0.15)])) / scene.meta["left"].rho,
+                         float(np.median(rho[(x > 0.15) & (x < 0.35)])) / scene.meta["right"].rho]
+        medians[mass + " m"] = float(np.asarray(scene.state.m)[0])
+    assert medians["summation"][0] == pytest.approx(1.0, abs=1e-12), medians
+    # the summation density of a uniform lattice is linear in m
+    assert medians["volume m"] / medians["summation m"] == pytest.approx(medians["volume"][0], rel=1e-10)
+    if ndim == 3:
+        assert medians["summation"][1] == pytest.approx(1.0, abs=2e-4), medians
+    expected = {1: 1.00176, 3: 0.99708 if lattice == "close_packed_x" else None, 2: None}[ndim]
+    if expected is not None:
+        assert medians["volume"][0] == pytest.approx(expected, abs=2e-5), medians
+
+
 def test_sod_in_the_default_box_passes():
     scene = setups.make_scene("shocktube", preset="sod", nx=8)
     t = shocktube_scene.check_signals(scene, 0.2)

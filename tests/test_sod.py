@@ -19,7 +19,7 @@ def _sod_l1(**kw):
 
 
 def test_sod_1d_converges_with_resolution():
-    """Measured L1(ρ): 1.09e-2, 6.45e-3, 3.84e-3 at nx = 100, 200, 400 (order ≈ 0.75,
+    """Measured L1(ρ): 1.11e-2, 6.11e-3, 3.24e-3 at nx = 100, 200, 400 (order ≈ 0.9,
     as expected for a solution with discontinuities, between first order for the
     contact/shock and better in the rarefaction)."""
     errs = [_sod_l1(ndim=1, nx=nx)[0]["rho"] for nx in (100, 200, 400)]
@@ -61,8 +61,8 @@ STAR_RHO = 0.42632
 def test_sod_3d_default_lattice_holds_the_contact():
     """3D, M4 with Phantom's h_fact 1.2, the default close_packed_x lattice at CI size
     (nx = 12: 24 x 12 x 16 | 12 x 6 x 8, 5,184 particles).  Measured: contact pressures
-    0.290 | 0.288, star ρ 0.395 (-7 %, smeared at this resolution), L1(ρ) over
-    -0.4 < x < 0.4 2.86e-2.  A cubic lattice fails: pressures 0.413 | 0.265, star ρ
+    0.290 | 0.289, star ρ 0.396 (-7 %, smeared at this resolution), L1(ρ) over
+    -0.4 < x < 0.4 2.88e-2.  A cubic lattice fails: pressures 0.413 | 0.265, star ρ
     0.487 (on the right state's isentrope), L1 3.30e-2 (its x-planes are 1.36 h apart
     in the star state, so the contact cannot hold pressure balance).  The resolved
     figures are the slow test's."""
@@ -76,9 +76,9 @@ def test_sod_3d_default_lattice_holds_the_contact():
 
 @pytest.mark.slow
 def test_sod_3d_converges_like_phantom():
-    """nx = 50, 100 (21,600 and 43,200 particles; 2 and 6 min on 2 cores).  Measured
-    L1(ρ) over -0.4 < x < 0.4: 1.10e-2, 7.65e-3 (Phantom with its own lattice: 1.14e-2,
-    7.5e-3); star ρ 0.4218 (-1.05 %), 0.4257 (-0.14 %) (Phantom 0.4225, 0.4245)."""
+    """nx = 50, 100 (21,600 and 43,200 particles; 1 and 4 min on 2 cores).  Measured
+    L1(ρ) over -0.4 < x < 0.4: 1.03e-2, 6.60e-3 (Phantom with its own lattice: 1.14e-2,
+    7.5e-3); star ρ 0.4231 (-0.76 %), 0.4270 (+0.15 %) (Phantom 0.4225, 0.4245)."""
     rows = []
     for nx in (50, 100):
         _, result, scene = _sod_l1(ndim=3, nx=nx)
@@ -86,4 +86,4 @@ def test_sod_3d_converges_like_phantom():
     (l1_50, star_50), (l1_100, star_100) = rows
     assert l1_50 < 1.2 * 1.14e-2 and l1_100 < 1.2 * 7.5e-3, rows
     assert l1_100 < 0.8 * l1_50, rows
-    assert abs(star_50 / STAR_RHO - 1) < 0.015 and abs(star_100 / STAR_RHO - 1) < 0.01, rows
+    assert abs(star_50 / STAR_RHO - 1) < 0.01 and abs(star_100 / STAR_RHO - 1) < 0.01, rows

@@ -175,8 +175,8 @@ def test_strong_field_2d_tube_has_no_transverse_force():
 
 @pytest.mark.slow
 def test_strong_field_2d_tube_keeps_the_1d_accuracy():
-    """β = 1e-2 along the normal at nx = 32 (30 s): measured ρ L1 1.89e-2 in 2D (1,440
-    particles) against 2.22e-2 in 1D; B_x stays uniform to 2e-6."""
+    """β = 1e-2 along the normal at nx = 32 (30 s): measured ρ L1 1.90e-2 in 2D (1,440
+    particles) against 2.10e-2 in 1D; B_x stays uniform to 2e-6."""
     two = stability.strong_field_shock(1e-2, nx=32, ndim=2)
     one = stability.strong_field_shock(1e-2, nx=32)
     _check_strong_field(two)

@@ -78,7 +78,10 @@ Particles (equal masses)
   is ``a_L = s_Lx / f`` with ``f = 1`` (cubic, close_packed_x), ``sqrt(3)/2`` (2D
   close_packed), ``sqrt(2/3)`` (3D close_packed).
 * Mass per particle ``m = rho_L V_L``, ``V_L = prod_k s_Lk`` the left lattice's
-  volume per particle.
+  volume per particle; with ``kernel`` given, ``m = rho_L V_L / S`` where ``S`` is the
+  ratio of the lattice's summation density to its number density times m
+  (:func:`summation_factor`), so the undisturbed states start at their summation
+  density instead of 0.3 % (3D close-packed, M4, h_fact 1.2) or 0.18 % (1D) off it.
 * Transverse width ``W_k = n_Lk s_Lk``: ``transverse_layers`` left-state rows along
   each transverse axis (an int for all axes, or one per axis).  2D
   ``close_packed_x``: see :func:`_mirror_rows_2d` (default: the fewest rows with 6
@@ -123,8 +126,11 @@ the initial density of the particle's side.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import partial
 from typing import Sequence
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 
 from spmhd_jax.box import Box
@@ -310,6 +316,43 @@ def _block_points(lattice: str, lo, s, cells, rect_phase: float | None = None) -
         return _points(lattice, lo, s, cells)
     i, k = np.meshgrid(np.arange(cells[0]), np.arange(cells[1]), indexing="ij")
     return np.stack([lo[0] + (i.ravel() + rect_phase) * s[0], lo[1] + (k.ravel() + 0.25) * s[1]], axis=-1)
+
+
+@partial(jax.jit, static_argnums=(2, 3))
+def _kernel_sum(r, h, kernel, ndim):
+    return jnp.sum(kernel.w(r, h, ndim))
+
+
+def summation_factor(lattice: str, spacing, hfact: float, kernel, rect_phase: float | None = None) -> float:
+    """S = ρ_sum / (m / V) of the perfect lattice of one block, V = prod(spacing) the
+    volume per particle: the summation density ρ_sum = m Σ_b W(|r_ab|, h) (self term
+    included) with h = hfact (m / ρ_sum)^(1/ndim) solved with it, over the number
+    density 1/V.  Scale-free (a lattice of another spacing has the same S), and the
+    same for every site of the lattices built here (the mean over the sites near the
+    centre of a sample block is returned).  M4 at h_fact 1.2: 0.99708 on the 3D
+    ``close_packed_x`` lattice, 1.00176 on the 1D line.  ``kernel``: a
+    ``kernels.Kernel``."""
+    s = np.asarray(spacing, dtype=float)
+    ndim = s.size
+    V = float(np.prod(s))
+    reach = kernel.radius * hfact * V ** (1.0 / ndim) * 1.5
+    cells = [2 * int(np.ceil(reach / sk)) + 4 for sk in s]
+    pts = _block_points(lattice, [0.0] * ndim, s, cells, rect_phase)
+    centre = 0.5 * np.asarray(cells) * s
+    d_centre = np.linalg.norm(pts - centre, axis=1)
+    sites = pts[d_centre <= d_centre.min() + float(np.max(s))]
+    r = np.linalg.norm(pts[None, :, :] - sites[:, None, :], axis=-1).ravel()
+    r = r[r < reach]
+    # padded to a power of two beyond the support: few distinct programs to compile
+    r = np.concatenate([r, np.full((1 << int(r.size - 1).bit_length()) - r.size, np.inf)])
+    S = 1.0
+    for _ in range(100):
+        h = hfact * (V / S) ** (1.0 / ndim)
+        S_new = V * float(_kernel_sum(r, h, kernel, ndim)) / len(sites)
+        if abs(S_new - S) < 1e-14:
+            return S_new
+        S = S_new
+    raise RuntimeError(f"summation_factor: the lattice sum did not settle (S = {S})")
 
 
 def _points(lattice: str, lo, s, cells, first_phase: int = 0) -> np.ndarray:
@@ -778,6 +821,7 @@ def shock_tube(
     transverse_layers: int | Sequence[int] | None = None,
     boundary: str = "periodic",
     reservoir: tuple[float, float] = (0.0, 0.0),
+    kernel=None,
 ) -> ShockTubeIC:
     """Build a shock tube with equal-mass particles: periodic and boundary-free, or
     with fixed-state boundary particles at its ends.
@@ -813,6 +857,11 @@ def shock_tube(
         states (``Config.boundary_x``, ``spmhd_jax.boundary``).
     reservoir : (float, float) >= 0
         Depths of the boundary regions beyond ``x_min`` and ``x_max`` ('fixed' only).
+    kernel : kernels.Kernel, optional
+        Given, the particle mass is ``rho_L V_L / S`` with ``S`` the left lattice's
+        :func:`summation_factor` for this kernel and ``hfact``, so that the summation
+        density of the undisturbed left state is ``rho_L`` (and that of the right state
+        ``rho_R`` where the two lattices have the same shape).  None: ``m = rho_L V_L``.
 
     Returns
     -------
@@ -834,6 +883,8 @@ def shock_tube(
     n_xL, box, row_step = cells_L[0], lay.box, lay.row_step
     lo_t = list(box.lo[1:])
     rect_L = 0.75 if row_step == 2 and left.rho < right.rho else None   # the coarser block: last plane a/4
+    if kernel is not None:
+        m = m / summation_factor(lattice, sL, hfact_f, kernel, rect_L)
     rect_R = 0.25 if row_step == 2 and right.rho <= left.rho else None  # before / first plane a/4 after x_i
     xL = _block_points(lattice, [x_interface - L_left, *lo_t], sL, cells_L, rect_L)
     # close-packed: the right block continues the left's row/layer alternation

@@ -42,6 +42,7 @@ DEFAULTS = {
     "lattice": "close_packed_x",   # or 'cubic', 'close_packed' (setups.shocktube.LATTICES)
     "boundary": "auto",   # 'periodic' (the double tube), 'fixed' (boundary particles), 'auto'
     "transverse_layers": 0,
+    "mass": "summation",   # or 'volume': m = rho_L x the left lattice's volume per particle
     "kernel": "m4",
     "hfact": None,
     "viscosity": "morris_monaghan",
@@ -100,6 +101,8 @@ def _tube(values: dict) -> dict:
         raise ValueError(f"shocktube: boundary={boundary!r}; allowed 'auto', 'periodic', 'fixed'")
     if boundary == "auto":   # the double tube is exact only for interfaces at rest
         boundary = "fixed" if (left.vx != 0 or right.vx != 0) else "periodic"
+    if values["mass"] not in ("summation", "volume"):
+        raise ValueError(f"shocktube: mass={values['mass']!r}; allowed 'summation', 'volume'")
     nx = int(values["nx"])
     if nx < 4:
         raise ValueError(f"shocktube: nx={nx}; allowed: integer >= 4")
@@ -111,7 +114,8 @@ def _tube(values: dict) -> dict:
                 x_interface=x_interface, lattice=values["lattice"], hfact=hfact, transverse_layers=layers,
                 boundary=boundary, reservoir=reservoir)
     return dict(left=left, right=right, gamma=gamma, t_end=t_end, boundary=boundary, hfact=hfact, ndim=ndim,
-                x_min=x_min, x_max=x_max, mhd=bool(np.any(left.B) or np.any(right.B)), tube=tube)
+                x_min=x_min, x_max=x_max, mhd=bool(np.any(left.B) or np.any(right.B)), tube=tube,
+                mass=values["mass"])
 
 
 def size(values: dict):
@@ -125,7 +129,7 @@ def build(values: dict) -> Scene:
     left, right, gamma, t_end, boundary, hfact = (t[k] for k in ("left", "right", "gamma", "t_end", "boundary",
                                                                "hfact"))
     x_min, x_max, is_mhd = t["x_min"], t["x_max"], t["mhd"]
-    ic = shock_tube(**t["tube"])
+    ic = shock_tube(**t["tube"], kernel=get_kernel(values["kernel"]) if t["mass"] == "summation" else None)
     config = Config(box=ic.box, kernel=values["kernel"], viscosity=values["viscosity"],
                     boundary_x=(x_min, x_max) if boundary == "fixed" else None,
                     conductivity=bool(values["conductivity"]),
