@@ -15,11 +15,11 @@ from spmhd_jax.setups import shocktube_scene
 REFERENCE = "brio_wu_gamma53_t0.1.npz"
 
 # measured L1 in 1D (nx = left-state particles across [-0.5, 0]):
-#   nx = 200: rho 1.23e-2, vx 2.12e-2, vy 3.27e-2, By 2.24e-2
-#   nx = 400: rho 7.90e-3, vx 1.28e-2, vy 2.14e-2, By 1.42e-2
-#   nx = 800: rho 5.66e-3, vx 7.65e-3, vy 1.46e-2, By 1.01e-2
-TOLERANCE = {200: dict(rho=1.6e-2, vx=2.8e-2, vy=4.2e-2, By=2.9e-2),
-             400: dict(rho=1.0e-2, vx=1.7e-2, vy=2.8e-2, By=1.85e-2)}
+#   nx = 200: rho 1.18e-2, vx 2.13e-2, vy 3.26e-2, By 2.24e-2
+#   nx = 400: rho 7.34e-3, vx 1.29e-2, vy 2.15e-2, By 1.42e-2
+#   nx = 800: rho 4.94e-3, vx 7.76e-3, vy 1.48e-2, By 1.03e-2
+TOLERANCE = {200: dict(rho=1.55e-2, vx=2.8e-2, vy=4.2e-2, By=2.9e-2),
+             400: dict(rho=9.5e-3, vx=1.7e-2, vy=2.8e-2, By=1.85e-2)}
 
 
 def _run(nx, ndim=1, **kw):

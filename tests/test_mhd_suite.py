@@ -26,58 +26,58 @@ ROOT = Path(__file__).resolve().parent.parent
 # measured L1 at three resolutions (1D; nx = 50, 100, 200 for 1A and 3A, whose fast
 # flows make their steps short, else 100, 200, 400); the bound at each resolution is 1.3x
 # the measured figure.  The default run checks the coarsest; ratios between doublings
-# measured 0.35-0.80 (4C, whose L1 is dominated by the 0.18 % density of the uniform M4
-# lattice and the ringing behind its switch-off slow shock, is the slowest: 0.63-0.80).
+# measured 0.35-0.80 (4C, whose L1 is dominated by the ringing behind its switch-off
+# slow shock, is the slowest: 0.62-0.79).
 MEASURED = {
     "brio-wu-gamma2": {
-        100: dict(rho=1.801e-02, vx=3.308e-02, By=4.499e-02),
-        200: dict(rho=1.301e-02, vx=2.089e-02, By=2.375e-02),
-        400: dict(rho=7.673e-03, vx=1.120e-02, By=1.331e-02),
+        100: dict(rho=1.741e-02, vx=3.317e-02, By=4.499e-02),
+        200: dict(rho=1.250e-02, vx=2.097e-02, By=2.383e-02),
+        400: dict(rho=7.052e-03, vx=1.129e-02, By=1.336e-02),
     },
     "rj-1a": {
-        50: dict(rho=4.511e-02, vx=1.217e-01, By=7.026e-02),
-        100: dict(rho=2.597e-02, vx=6.499e-02, By=4.256e-02),
-        200: dict(rho=1.598e-02, vx=3.116e-02, By=2.816e-02),
+        50: dict(rho=4.277e-02, vx=1.219e-01, By=7.034e-02),
+        100: dict(rho=2.322e-02, vx=6.632e-02, By=4.280e-02),
+        200: dict(rho=1.287e-02, vx=3.136e-02, By=2.811e-02),
     },
     "rj-1b": {
-        100: dict(rho=1.200e-01, vx=1.190e-01, By=1.570e-01),
-        200: dict(rho=7.414e-02, vx=4.227e-02, By=1.052e-01),
-        400: dict(rho=4.624e-02, vx=1.862e-02, By=5.594e-02),
+        100: dict(rho=1.188e-01, vx=1.191e-01, By=1.572e-01),
+        200: dict(rho=7.239e-02, vx=4.231e-02, By=1.050e-01),
+        400: dict(rho=4.520e-02, vx=1.869e-02, By=5.588e-02),
     },
     "rj-2a": {
-        100: dict(rho=1.058e-02, vx=5.629e-03, By=1.191e-02, Bz=1.253e-02),
-        200: dict(rho=6.500e-03, vx=2.438e-03, By=7.167e-03, Bz=8.960e-03),
-        400: dict(rho=4.688e-03, vx=1.457e-03, By=4.436e-03, Bz=6.126e-03),
+        100: dict(rho=9.340e-03, vx=5.711e-03, By=1.186e-02, Bz=1.250e-02),
+        200: dict(rho=4.988e-03, vx=2.466e-03, By=7.102e-03, Bz=8.884e-03),
+        400: dict(rho=2.846e-03, vx=1.529e-03, By=4.370e-03, Bz=6.055e-03),
     },
     "rj-2b": {
-        100: dict(rho=1.240e-01, vx=1.039e-01, By=1.979e-01, Bz=2.108e-02),
-        200: dict(rho=8.422e-02, vx=3.996e-02, By=1.323e-01, Bz=1.453e-02),
-        400: dict(rho=5.237e-02, vx=2.011e-02, By=7.343e-02, Bz=1.096e-02),
+        100: dict(rho=1.231e-01, vx=1.040e-01, By=1.983e-01, Bz=2.110e-02),
+        200: dict(rho=8.265e-02, vx=3.997e-02, By=1.322e-01, Bz=1.453e-02),
+        400: dict(rho=5.178e-02, vx=2.025e-02, By=7.335e-02, Bz=1.094e-02),
     },
     "rj-3a": {
-        50: dict(rho=9.633e-03, vx=5.110e-01, By=2.699e-02, Bz=5.398e-02),
-        100: dict(rho=5.454e-03, vx=3.561e-01, By=1.418e-02, Bz=2.836e-02),
-        200: dict(rho=2.669e-03, vx=1.248e-01, By=7.750e-03, Bz=1.550e-02),
+        50: dict(rho=9.669e-03, vx=5.111e-01, By=2.700e-02, Bz=5.399e-02),
+        100: dict(rho=5.260e-03, vx=3.564e-01, By=1.419e-02, Bz=2.837e-02),
+        200: dict(rho=2.360e-03, vx=1.249e-01, By=7.744e-03, Bz=1.549e-02),
     },
     "rj-4a": {
-        100: dict(rho=1.389e-02, vx=2.782e-02, By=2.108e-02),
-        200: dict(rho=7.715e-03, vx=1.617e-02, By=1.249e-02),
-        400: dict(rho=4.309e-03, vx=9.272e-03, By=8.357e-03),
+        100: dict(rho=1.366e-02, vx=2.785e-02, By=2.111e-02),
+        200: dict(rho=7.483e-03, vx=1.622e-02, By=1.250e-02),
+        400: dict(rho=3.916e-03, vx=9.320e-03, By=8.358e-03),
     },
     "rj-4b": {
-        100: dict(rho=4.442e-03, vx=4.464e-03, By=1.290e-02),
-        200: dict(rho=2.848e-03, vx=2.284e-03, By=8.013e-03),
-        400: dict(rho=2.101e-03, vx=1.171e-03, By=5.010e-03),
+        100: dict(rho=4.248e-03, vx=4.560e-03, By=1.289e-02),
+        200: dict(rho=2.409e-03, vx=2.369e-03, By=8.039e-03),
+        400: dict(rho=1.339e-03, vx=1.229e-03, By=4.984e-03),
     },
     "rj-4c": {
-        100: dict(rho=4.986e-03, vx=3.097e-03, By=1.308e-02),
-        200: dict(rho=3.514e-03, vx=1.942e-03, By=9.823e-03),
-        400: dict(rho=2.823e-03, vx=1.470e-03, By=7.729e-03),
+        100: dict(rho=4.549e-03, vx=3.096e-03, By=1.309e-02),
+        200: dict(rho=2.821e-03, vx=1.962e-03, By=9.849e-03),
+        400: dict(rho=1.992e-03, vx=1.517e-03, By=7.804e-03),
     },
     "rj-4d": {
-        100: dict(rho=1.314e-02, vx=1.371e-02, By=1.683e-02, Bz=1.917e-02),
-        200: dict(rho=7.619e-03, vx=7.725e-03, By=1.256e-02, Bz=9.788e-03),
-        400: dict(rho=4.630e-03, vx=4.479e-03, By=8.150e-03, Bz=7.782e-03),
+        100: dict(rho=1.279e-02, vx=1.351e-02, By=1.675e-02, Bz=1.912e-02),
+        200: dict(rho=7.091e-03, vx=7.579e-03, By=1.251e-02, Bz=9.715e-03),
+        400: dict(rho=4.016e-03, vx=4.373e-03, By=8.107e-03, Bz=7.785e-03),
     },
 }
 SUITE = tuple(MEASURED)
