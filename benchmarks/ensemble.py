@@ -1,4 +1,4 @@
-"""An ensemble as one vmapped program versus sequential runs, and over host devices.
+"""An ensemble as one vmapped or mapped program versus sequential runs, and over host devices.
 
     python -m benchmarks.ensemble [--nx 16] [--members 8] [--steps 50] [--devices 2]
 
@@ -10,7 +10,9 @@ Cases, each timed (wall and process CPU) on its second call, after compilation:
 - ``vmap_shared``: ``ensemble.run`` (one program, shared rebuild schedule),
 - ``vmap_select``: ``ensemble.run(shared_rebuild=False)`` (per-member decisions: the
   cond becomes a select and every member rebuilds every step),
-- ``vmap_shared_<K>dev``: ``ensemble.run(devices=...)`` over K forced host devices, in
+- ``map``: ``ensemble.run(batching='map')`` (the CPU default: one program that runs
+  the members one after another),
+- ``vmap_shared_<K>dev``, ``map_<K>dev``: the same over K forced host devices, in
   a subprocess with ``XLA_FLAGS=--xla_force_host_platform_device_count=K``.
 
 Prints the table with the ratios to ``sequential`` and writes
@@ -61,11 +63,13 @@ def _cases(nx, members, steps, devices) -> list[dict]:
         def sequential():
             return ensemble.stack([seq(s, p, ens.config, nl, steps) for s, p, nl in parts])
         row("sequential", *_timed(sequential))
-        row("vmap_shared", *_timed(lambda: ensemble.run(ens, steps)))
-        row("vmap_select", *_timed(lambda: ensemble.run(ens, steps, shared_rebuild=False)))
+        row("vmap_shared", *_timed(lambda: ensemble.run(ens, steps, batching="vmap")))
+        row("vmap_select", *_timed(lambda: ensemble.run(ens, steps, batching="vmap", shared_rebuild=False)))
+        row("map", *_timed(lambda: ensemble.run(ens, steps, batching="map")))
     else:
         devs = jax.devices()[:devices]
-        row(f"vmap_shared_{devices}dev", *_timed(lambda: ensemble.run(ens, steps, devices=devs)))
+        row(f"vmap_shared_{devices}dev", *_timed(lambda: ensemble.run(ens, steps, devices=devs, batching="vmap")))
+        row(f"map_{devices}dev", *_timed(lambda: ensemble.run(ens, steps, devices=devs, batching="map")))
     return rows
 
 

@@ -1,12 +1,15 @@
-"""Batched ensembles: many runs of one scene as one vmapped, jitted program.
+"""Batched ensembles: many runs of one scene as one jitted program.
 
 Members differ in their ``Params`` (any leaves) and/or in a seeded perturbation of the
 initial velocities.  ``make_ensemble`` stacks their states, Params and neighbour lists
 (leading axis = member; every list has the batch's largest capacity, so the shapes
-agree); ``run`` advances all members ``n_steps`` steps with ``integrate.run_steps``
-under ``jax.vmap``.
+agree); ``run`` advances all members ``n_steps`` steps with ``integrate.run_steps``,
+either under ``jax.vmap`` (``batching='vmap'``, the default off CPUs: one batched
+program) or under ``lax.map`` (``batching='map'``, the CPU default: one member after
+another inside one program, each exactly its own run, with no select in place of the
+step's conds and no per-member dispatch).
 
-Shared rebuild schedule.  Inside a step the neighbour list is rebuilt by
+Shared rebuild schedule (``vmap`` only).  Inside a step the neighbour list is rebuilt by
 ``lax.cond(needs_rebuild, build, keep)``.  Under ``vmap`` a per-member predicate turns
 that cond into a select: both branches run, so every member would rebuild every step.  Here
 the predicate is reduced over the batch (``lax.psum`` over the vmap axis, ``integrate.
@@ -16,7 +19,7 @@ outside the kernel support, so a member's trajectory equals its sequential run t
 round-off (tests/test_ensemble.py).
 
 Devices.  ``run(..., devices=jax.devices())`` splits the members over a 1D mesh of the
-devices, each device running the vmapped program of its own members (``shard_map``), so
+devices, each device running the batched program of its own members (``shard_map``), so
 each device decides its own members' shared rebuilds and no step waits for another
 device.  On one CPU host, expose one device per core with ``devices.use_cpu_devices``
 (or ``XLA_FLAGS=--xla_force_host_platform_device_count=K``) before JAX starts.  Several
@@ -118,14 +121,23 @@ def make_ensemble(scene: Scene, params=None, seeds=None, v_noise: float = 0.01, 
     return Ensemble(state=stack(states), params=stack(plist), nl=stack(nls), config=scene.config)
 
 
+BATCHINGS = ("vmap", "map")
+
+
 @functools.lru_cache(maxsize=32)
-def _batched_run(config, n_steps, checkpoint, shared_rebuild, mesh=None):
-    """The jitted, vmapped run for these static options, built once per combination (a
-    new ``jax.jit`` wrapper per call would recompile the whole run on every call); on
-    ``mesh`` every device runs the vmapped program of its own members (``shard_map``)."""
-    axis = AXIS if shared_rebuild else None
-    batched = jax.vmap(lambda s, p, nl: integrate.run_steps(s, p, config, nl, n_steps, checkpoint=checkpoint,
-                                                            batch_axis=axis), axis_name=AXIS)
+def _batched_run(config, n_steps, checkpoint, shared_rebuild, mesh=None, batching="vmap"):
+    """The jitted run of the members for these static options, built once per combination
+    (a new ``jax.jit`` wrapper per call would recompile the whole run on every call):
+    ``vmap`` (one batched program) or ``map`` (``lax.map``: one member after another,
+    each with its own rebuild decisions); on ``mesh`` every device runs that program on
+    its own members (``shard_map``)."""
+    if batching == "map":
+        batched = lambda s, p, nl: jax.lax.map(
+            lambda a: integrate.run_steps(a[0], a[1], config, a[2], n_steps, checkpoint=checkpoint), (s, p, nl))
+    else:
+        axis = AXIS if shared_rebuild else None
+        batched = jax.vmap(lambda s, p, nl: integrate.run_steps(s, p, config, nl, n_steps, checkpoint=checkpoint,
+                                                                batch_axis=axis), axis_name=AXIS)
     if mesh is None:
         return jax.jit(batched)
     from jax.sharding import PartitionSpec
@@ -134,25 +146,38 @@ def _batched_run(config, n_steps, checkpoint, shared_rebuild, mesh=None):
     return jax.jit(jax.shard_map(batched, mesh=mesh, in_specs=spec, out_specs=spec, check_vma=False))
 
 
-def run(ensemble: Ensemble, n_steps: int, *, checkpoint=False, shared_rebuild: bool = True, devices=None):
+def run(ensemble: Ensemble, n_steps: int, *, checkpoint=False, shared_rebuild: bool = True, devices=None,
+        batching: str | None = None):
     """All members ``n_steps`` steps: the stacked final ``carry.Carry`` (check
     ``carry.status.code``, one per member).  ``shared_rebuild=False`` gives each member
     its own rebuild decision (the select: every member rebuilds every step; for
     comparison).  ``devices``: a list of devices to shard the member axis over (the
-    ensemble size must be a multiple of their number).  Traceable without ``devices``
-    (``jax.grad`` of a function of the result works)."""
+    ensemble size must be a multiple of their number).  ``batching``: ``'vmap'`` (one
+    batched program) or ``'map'`` (each device runs its members one after another: no
+    cond of the step turns into a select, each member keeps its own rebuild schedule,
+    and ``shared_rebuild`` does not apply); None: ``'map'`` on CPU devices, where it is
+    the faster (8 members of the 32² vortex: 0.7-0.8× the vmapped program's wall time on
+    one device, ``docs/performance.md``), ``'vmap'`` on others.  Traceable without
+    ``devices`` (``jax.grad`` of a function of the result works)."""
     if isinstance(n_steps, bool) or not isinstance(n_steps, int) or n_steps < 1:
         raise ValueError(f"ensemble.run: n_steps={n_steps!r} must be an int >= 1")
+    if batching is None:
+        platform = (list(devices)[0] if devices else jax.devices()[0]).platform
+        batching = "map" if platform == "cpu" else "vmap"
+    if batching not in BATCHINGS:
+        raise ValueError(f"ensemble.run: batching={batching!r}; choose one of {BATCHINGS}")
+    if batching == "map" and not shared_rebuild:
+        raise ValueError("ensemble.run: shared_rebuild=False applies to batching='vmap' only")
     args = (ensemble.state, ensemble.params, ensemble.nl)
     if devices is None:
-        return _batched_run(ensemble.config, n_steps, checkpoint, shared_rebuild)(*args)
+        return _batched_run(ensemble.config, n_steps, checkpoint, shared_rebuild, None, batching)(*args)
     from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
     devices = list(devices)
     if not devices or ensemble.size % len(devices):
         raise ValueError(f"ensemble.run: {ensemble.size} members do not divide over {len(devices)} devices")
     mesh = Mesh(np.array(devices), (DEVICE_AXIS,))
-    fn = _batched_run(ensemble.config, n_steps, checkpoint, shared_rebuild, mesh)
+    fn = _batched_run(ensemble.config, n_steps, checkpoint, shared_rebuild, mesh, batching)
     out = fn(*jax.device_put(args, NamedSharding(mesh, PartitionSpec(DEVICE_AXIS))))
     jax.block_until_ready(out)
     jax.effects_barrier()  # the host neighbour callbacks must finish before the devices are torn down

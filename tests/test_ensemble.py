@@ -21,18 +21,22 @@ from spmhd_jax import ensemble, integrate, setups
 assert len(jax.devices()) == 2, jax.devices()
 scene = setups.make_scene("shocktube", preset="sod", ndim=1, nx=40)
 ens = ensemble.make_ensemble(scene, params=[{"alpha": 1.0}, {"alpha": 0.5}], seeds=[0, 1], v_noise=0.05)
-c = ensemble.run(ens, 30, devices=jax.devices())
 seq = jax.jit(integrate.run_steps, static_argnames=("config", "n_steps"))
-out = dict(devices=len({d for d in c.state.x.sharding.device_set}), codes=np.asarray(c.status.code).tolist(),
-           builds=np.asarray(c.n_builds).tolist(), seq_builds=[], dx=[], dv=[], du=[])
-for i in range(ens.size):
-    s, p, nl = ensemble.member(ens, i)
-    ci = seq(s, p, ens.config, nl, 30)
-    assert int(ci.status.code) == 0
-    out["seq_builds"].append(int(ci.n_builds))
-    for k, a, b in (("dx", ci.state.x, c.state.x[i]), ("dv", ci.state.v, c.state.v[i]), ("du", ci.state.u, c.state.u[i])):
-        out[k].append(float(np.max(np.abs(np.asarray(a) - np.asarray(b))) / np.max(np.abs(np.asarray(a)))))
-print("RESULT " + json.dumps(out))
+result = {}
+for batching in ("vmap", "map"):
+    c = ensemble.run(ens, 30, devices=jax.devices(), batching=batching)
+    out = dict(devices=len({d for d in c.state.x.sharding.device_set}), codes=np.asarray(c.status.code).tolist(),
+               builds=np.asarray(c.n_builds).tolist(), seq_builds=[], dx=[], dv=[], du=[])
+    for i in range(ens.size):
+        s, p, nl = ensemble.member(ens, i)
+        ci = seq(s, p, ens.config, nl, 30)
+        assert int(ci.status.code) == 0
+        out["seq_builds"].append(int(ci.n_builds))
+        for k, a, b in (("dx", ci.state.x, c.state.x[i]), ("dv", ci.state.v, c.state.v[i]),
+                        ("du", ci.state.u, c.state.u[i])):
+            out[k].append(float(np.max(np.abs(np.asarray(a) - np.asarray(b))) / np.max(np.abs(np.asarray(a)))))
+    result[batching] = out
+print("RESULT " + json.dumps(result))
 """
 
 
@@ -48,10 +52,10 @@ def test_two_member_ensemble_on_two_host_devices_matches_sequential_runs():
     proc = subprocess.run([sys.executable, "-c", _SCRIPT], env=env, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr[-3000:]
     line = [ln for ln in proc.stdout.splitlines() if ln.startswith("RESULT ")][-1]
-    out = json.loads(line[len("RESULT "):])
-    assert out["devices"] == 2 and out["codes"] == [0, 0]
-    assert max(out["dx"] + out["dv"] + out["du"]) <= 1e-12, out
-    assert out["builds"] == out["seq_builds"], out
+    for out in json.loads(line[len("RESULT "):]).values():
+        assert out["devices"] == 2 and out["codes"] == [0, 0]
+        assert max(out["dx"] + out["dv"] + out["du"]) <= 1e-12, out
+        assert out["builds"] == out["seq_builds"], out
 
 
 def test_bad_ensemble_input_raises():
@@ -63,6 +67,11 @@ def test_bad_ensemble_input_raises():
         ensemble.make_ensemble(scene, params=[{}, {}], seeds=[0, 1, 2])
     with pytest.raises(ValueError, match="v_noise"):
         ensemble.make_ensemble(scene, seeds=[0], v_noise=-1.0)
+    ens = ensemble.make_ensemble(scene, seeds=[0, 1], v_noise=0.01)
+    with pytest.raises(ValueError, match="batching='scan'"):
+        ensemble.run(ens, 3, batching="scan")
+    with pytest.raises(ValueError, match="shared_rebuild=False applies to batching='vmap' only"):
+        ensemble.run(ens, 3, batching="map", shared_rebuild=False)
 
 
 def test_repeated_runs_reuse_one_compiled_program():
@@ -72,10 +81,11 @@ def test_repeated_runs_reuse_one_compiled_program():
     the first ensemble benchmark; now 1.3x at 16², 1.1x at 32²)."""
     scene = setups.make_scene("shocktube", preset="sod", ndim=1, nx=20)
     ens = ensemble.make_ensemble(scene, seeds=[0, 1], v_noise=0.01)
-    ensemble.run(ens, 3)
-    fn = ensemble._batched_run(ens.config, 3, False, True)
-    assert fn._cache_size() == 1
-    ens2 = ensemble.make_ensemble(scene, seeds=[2, 3], v_noise=0.01)
-    c = ensemble.run(ens2, 3)
-    assert fn._cache_size() == 1 and ensemble._batched_run(ens.config, 3, False, True) is fn
+    for batching in ensemble.BATCHINGS:
+        ensemble.run(ens, 3, batching=batching)
+        fn = ensemble._batched_run(ens.config, 3, False, True, None, batching)
+        assert fn._cache_size() == 1
+        ens2 = ensemble.make_ensemble(scene, seeds=[2, 3], v_noise=0.01)
+        c = ensemble.run(ens2, 3, batching=batching)
+        assert fn._cache_size() == 1 and ensemble._batched_run(ens.config, 3, False, True, None, batching) is fn
     assert [int(k) for k in c.status.code] == [0, 0]
