@@ -69,10 +69,12 @@ CASES = {
 
 
 def _base(kind):
+    # the tubes as recorded: masses m = rho_L dx (the reference guards the pair loop, not
+    # the setups' mass rule)
     if kind == "sod1d":
-        return setups.make_scene("shocktube", preset="sod", ndim=1, nx=64)
+        return setups.make_scene("shocktube", preset="sod", ndim=1, nx=64, mass="volume")
     if kind == "briowu1d":
-        return setups.make_scene("shocktube", preset="brio-wu", ndim=1, nx=64)
+        return setups.make_scene("shocktube", preset="brio-wu", ndim=1, nx=64, mass="volume")
     if kind == "box2d":
         return periodic_box_scene(ndim=2, n_per_axis=12)
     if kind == "box3d":
