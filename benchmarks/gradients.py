@@ -4,7 +4,20 @@ finite differences versus run length.
     python -m benchmarks.gradients [--nx 32] [--steps 25 100 400] [--modes none step nested]
                                    [--max-none 100] [--fd-nx 16] [--fd-steps 10 40 160 640]
                                    [--sigma-nx 24] [--sigma-steps 60] [--sigma 0.25 0.5 1 2 4]
-                                   [--margin 3] [--parts memory fd sigma] [--memory-only]
+                                   [--margin 3] [--parts cost memory fd sigma] [--memory-only]
+                                   [--cost-nx 48] [--cost-steps 100 1000] [--cost-checkpoint nested]
+                                   [--rounds 3] [--old TREE]
+
+Cost (``rows``): the 2D Orszag-Tang vortex at ``--cost-nx``², the same objective, for
+each step count in ``--cost-steps`` in a fresh subprocess: the forward run, the
+reverse-mode gradient (``study.value_and_jacobian(..., 'reverse')`` with
+``--cost-checkpoint``) and one forward-mode tangent (a jvp along σ), each compiled
+first, then timed ``--rounds`` times alternately (the fastest kept); ``peak_mb``: the
+resident memory the reverse pass adds above the footprint after compilation
+(``ru_maxrss``; the reverse pass runs first).  Rows {"steps", "forward_s", "reverse_s",
+"jvp_s", "peak_mb"}.  ``--old TREE`` times another source tree the same way, its
+subprocess alternated with this tree's for each step count (rows ``old``, from a tree
+that may lack ``Config.adjoint``: its reverse mode is JAX's own).
 
 Memory/time: the 2D Orszag-Tang vortex (nx² particles, MHD with cleaning and
 resistivity), objective = mean ε_divB after n steps, gradient w.r.t. σ, α_B, the
@@ -42,8 +55,74 @@ import subprocess
 import sys
 import time
 
-from . import write_results
 NAMES = ("sigma_clean", "alpha_B", "overclean", "hfact")
+
+
+def _cost_case(nx: int, steps: int, checkpoint: str, margin: float, rounds: int) -> dict:
+    """One row of the cost table (module docstring), in this process."""
+    import inspect
+
+    import jax
+    import jax.numpy as jnp
+
+    from spmhd_jax import setups, study
+
+    scene = setups.make_scene("orszag-tang", ndim=2, nx=nx)
+    ck = {"none": False, "step": "step", "nested": "nested"}[checkpoint]
+    has_mode = "mode" in inspect.signature(study.objective).parameters
+    modes = dict(mode="reverse") if has_mode else {}
+    f, theta = study.objective(scene, "mean_divb", NAMES, steps, checkpoint=ck, margin=margin, **modes)
+    f_fwd = study.objective(scene, "mean_divb", NAMES, steps, margin=margin, mode="forward")[0] if has_mode else f
+    tangent = jnp.zeros_like(theta).at[0].set(1.0)
+    programs = dict(forward=f, reverse=study.value_and_jacobian(f, "reverse"),
+                    jvp=jax.jit(lambda t: jax.jvp(f_fwd, (t,), (tangent,), has_aux=True)))
+    compiled = {k: p.lower(theta).compile() for k, p in programs.items()}
+    base = _rss_kb()
+    times = {k: [] for k in compiled}
+    peak = None
+    for _ in range(rounds):
+        for k in ("reverse", "forward", "jvp"):
+            t = time.perf_counter()
+            out = jax.block_until_ready(compiled[k](theta))
+            times[k].append(time.perf_counter() - t)
+            if k == "reverse" and peak is None:
+                peak = max(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - base, 0) / 1024
+                (_, code), _ = out
+                assert int(code) == 0, f"the run failed its checks (status {int(code)}): raise --margin"
+    return dict(steps=steps, forward_s=min(times["forward"]), reverse_s=min(times["reverse"]),
+                jvp_s=min(times["jvp"]), peak_mb=peak, nx=nx, checkpoint=checkpoint,
+                reverse_ratio=min(times["reverse"]) / min(times["forward"]),
+                jvp_ratio=min(times["jvp"]) / min(times["forward"]))
+
+
+_COST_WORKER = """import importlib.util, json, sys
+spec = importlib.util.spec_from_file_location("gradients_worker", sys.argv[1])
+worker = importlib.util.module_from_spec(spec)
+spec.loader.exec_module(worker)
+nx, steps, checkpoint, margin, rounds = sys.argv[2:]
+print("RESULT " + json.dumps(worker._cost_case(int(nx), int(steps), checkpoint, float(margin), int(rounds))))
+"""
+
+
+def _cost_rows(args) -> tuple[list, list]:
+    """The cost rows of this tree (and of ``--old``), one subprocess per step count and tree."""
+    trees = [("new", os.path.dirname(os.path.dirname(os.path.abspath(__file__))))]
+    if args.old:
+        trees.append(("old", os.path.abspath(args.old)))
+    rows = {name: [] for name, _ in trees}
+    for steps in args.cost_steps:
+        for name, tree in trees:
+            # this file's _cost_case against the tree's own package
+            proc = subprocess.run([sys.executable, "-c", _COST_WORKER, os.path.abspath(__file__), str(args.cost_nx),
+                                   str(steps), args.cost_checkpoint, str(args.margin), str(args.rounds)],
+                                  capture_output=True, text=True, env=dict(os.environ, PYTHONPATH=tree), cwd=tree)
+            lines = [ln for ln in proc.stdout.splitlines() if ln.startswith("RESULT ")]
+            row = (json.loads(lines[-1][len("RESULT "):]) if proc.returncode == 0 and lines
+                   else dict(steps=steps, error=proc.stderr[-500:]))
+            row["tree"] = tree
+            rows[name].append(row)
+            print(name, json.dumps(row), flush=True)
+    return rows["new"], rows.get("old", [])
 
 
 def _rss_kb():
@@ -90,7 +169,7 @@ def _fd_table(nx: int, steps_list, margin: float) -> list[dict]:
     scene = setups.make_scene("orszag-tang", ndim=2, nx=nx)
     rows = []
     for n in steps_list:
-        f, theta = study.objective(scene, "mean_divb", NAMES[:2], n, margin=margin)
+        f, theta = study.objective(scene, "mean_divb", NAMES[:2], n, margin=margin, mode="forward")
         vj = study.value_and_jacobian(f, "forward")
         (y, code), jac = vj(theta)
         row = dict(nx=nx, steps=n, status=int(code), value=float(y))
@@ -136,12 +215,20 @@ def main(argv=None):
                     help="neighbour-list capacity over the initial largest count for the fd and sigma parts "
                          "(the list's shape is fixed through a differentiated run; the vortex's compression "
                          "overflows 1.6 after ~30 steps at 16^2)")
-    ap.add_argument("--parts", nargs="+", default=["memory", "fd", "sigma"], choices=["memory", "fd", "sigma"])
+    ap.add_argument("--parts", nargs="+", default=["cost", "memory", "fd", "sigma"],
+                    choices=["cost", "memory", "fd", "sigma"])
+    ap.add_argument("--cost-nx", type=int, default=48)
+    ap.add_argument("--cost-steps", type=int, nargs="+", default=[100, 1000])
+    ap.add_argument("--cost-checkpoint", choices=["none", "step", "nested"], default="nested")
+    ap.add_argument("--rounds", type=int, default=3)
+    ap.add_argument("--old", help="another source tree to time alongside (the cost part)")
+
     ap.add_argument("--memory-only", action="store_true",
                     help="memory part: compile each gradient and report XLA's memory plan without running it "
                          "(for step counts too long to run)")
     ap.add_argument("--case", nargs=5, help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
+    rows, old_rows = _cost_rows(args) if "cost" in args.parts else ([], [])
     if args.case:
         nx, steps, mode, margin, run = args.case
         print("RESULT " + json.dumps(_case(int(nx), int(steps), mode, float(margin), run == "run")))
@@ -186,7 +273,21 @@ def main(argv=None):
         print(f"\nsigma sweep: time-averaged mean eps_divB over {args.sigma_steps} steps ({args.sigma_nx}^2)")
         for r in sigma:
             print(f"  sigma = {r['sigma_clean']:6.3g}  F = {r['value']:.5e}  dF/dsigma = {r['grad']:+.3e}  status {r['status']}")
-    write_results("gradients", dict(cases=cases, fd_table=fd, sigma_sweep=sigma), argv)
+    from . import write_results
+
+    if rows:
+        print(f"\ncost, {args.cost_nx}^2 vortex, checkpoint={args.cost_checkpoint}, fastest of {args.rounds}")
+        print(f"{'tree':>4} {'steps':>6} {'fwd s':>8} {'rev s':>8} {'rev/fwd':>8} {'jvp s':>8} {'jvp/fwd':>8} "
+              f"{'peak MB':>8}")
+        for name, table in (("new", rows), ("old", old_rows)):
+            for r in table:
+                if "error" in r:
+                    print(f"{name:>4} {r['steps']:>6}  failed: {r['error'][-120:]!r}")
+                    continue
+                print(f"{name:>4} {r['steps']:>6} {r['forward_s']:>8.2f} {r['reverse_s']:>8.2f} "
+                      f"{r['reverse_ratio']:>8.2f} {r['jvp_s']:>8.2f} {r['jvp_ratio']:>8.2f} {r['peak_mb']:>8.1f}")
+    write_results("gradients", dict(rows=rows, old_rows=old_rows, cases=cases, fd_table=fd, sigma_sweep=sigma),
+                  argv)
 
 
 if __name__ == "__main__":

@@ -103,6 +103,10 @@ class Config:
                                      "step (ordering), so that neighbours are near in memory "
                                      "(docs/performance.md: when it pays)",
                                  reference="Morton 1966; Warren & Salmon 1993")
+    adjoint: str = option("choice", "autodiff", allowed=("autodiff", "gather"),
+                          doc="reverse-mode derivative of the neighbour passes: JAX's own (forward and "
+                              "reverse mode), or a gather pass over the symmetric rows (reverse mode only, "
+                              "several times faster; operators.pair_sums, docs/gradients.md)")
     mhd: bool = option("bool", False, doc="evolve a magnetic field (ideal SPMHD, physics.mhd)")
     induction: str = option("choice", "B/rho", allowed=("B/rho", "B") + POTENTIAL_INDUCTIONS,
                             doc="evolve B/ρ or B, or derive B from potentials in State.potential "

@@ -56,7 +56,7 @@ import jax.numpy as jnp
 
 from .box import Box
 from .kernels import Kernel
-from .operators import blocked_neighbour_loop, gather
+from .operators import pair_sums, pair_sums_vjp
 
 
 class Density(eqx.Module):
@@ -74,22 +74,35 @@ def step_tolerance(tol: float) -> float:
     return tol ** (2.0 / 3.0)
 
 
-def _sums(h, m, x, idx, length, box: Box, kernel: Kernel, ndim: int):
-    """Σ_b m_b W_ab, Σ_b m_b ∂W_ab/∂h_a and Σ_b m_b ∂²W_ab/∂h_a² at h_a, self term
-    included, one pass (``idx``: the rows, (N, K); ``length``: the prefixes of the rows
-    to visit, or None for the whole rows)."""
+def _sums_pass(kernel: Kernel, ndim: int):
+    """The pair function and the self terms of ``_sums`` (``operators.pair_sums``)."""
 
     def derivatives(r, h_a):
         """(W, ∂W/∂h, ∂²W/∂h²): the second derivative as the h-tangent of the first."""
         (w, _, dwdh), (_, _, d2wdh2) = jax.jvp(lambda s: kernel.w_dw(r, s, ndim), (h_a,), (jnp.ones_like(h_a),))
         return w, dwdh, d2wdh2
 
-    def body(c, nb, h_a):
-        mb = jnp.where(nb.valid, gather(m, nb.j), 0.0)
-        return tuple(ci + mb * di for ci, di in zip(c, derivatives(nb.r, h_a)))
+    def pair(a, b, nb, params):
+        mb = jnp.where(nb.valid, b["m"], 0.0)
+        return dict(zip(_SUMS, (mb * di for di in derivatives(nb.r, a["h"])))), {}
 
-    return blocked_neighbour_loop(x, idx, box, body, tuple(m * di for di in derivatives(jnp.zeros_like(h), h)), h,
-                                  length=length)
+    def self_terms(h, m):
+        return dict(zip(_SUMS, (m * di for di in derivatives(jnp.zeros_like(h), h))))
+
+    return pair, self_terms
+
+
+# the three sums of ``_sums``
+_SUMS = ("rho", "drho_dh", "d2rho_dh2")
+
+
+def _sums(h, m, x, idx, length, box: Box, kernel: Kernel, ndim: int):
+    """Σ_b m_b W_ab, Σ_b m_b ∂W_ab/∂h_a and Σ_b m_b ∂²W_ab/∂h_a² at h_a, self term
+    included, one pass (``idx``: the rows, (N, K); ``length``: the prefixes of the rows
+    to visit, or None for the whole rows)."""
+    pair, self_terms = _sums_pass(kernel, ndim)
+    out = pair_sums(pair, dict(h=h, m=m), None, x, idx, box, self_terms(h, m), length=length)
+    return tuple(out[k] for k in _SUMS)
 
 
 @functools.partial(jax.custom_jvp, nondiff_argnums=(5, 6, 7))
@@ -102,9 +115,34 @@ def _sums_at_root(h, m, x, idx, length, box: Box, kernel: Kernel, ndim: int, ext
 
 @_sums_at_root.defjvp
 def _sums_at_root_jvp(box, kernel, ndim, primals, tangents):
-    h, m, x, idx, length, _ = primals
+    h, m, x, idx, length, extrapolated = primals
     dh, dm, dx = tangents[:3]
-    return jax.jvp(lambda h, m, x: _sums(h, m, x, idx, length, box, kernel, ndim), (h, m, x), (dh, dm, dx))
+    _, tangent = jax.jvp(lambda h, m, x: _sums(h, m, x, idx, length, box, kernel, ndim), (h, m, x), (dh, dm, dx))
+    return extrapolated, tangent
+
+
+@functools.partial(jax.custom_vjp, nondiff_argnums=(5, 6, 7))
+def _sums_at_root_gathered(h, m, x, idx, length, box: Box, kernel: Kernel, ndim: int, extrapolated):
+    """``_sums_at_root`` with the reverse-mode derivative of the pass at h* as a gather pass
+    (``operators.pair_sums_vjp``; Config.adjoint = 'gather'): nothing is summed forward."""
+    return extrapolated
+
+
+def _sums_at_root_fwd(h, m, x, idx, length, box, kernel, ndim, extrapolated):
+    return extrapolated, (h, m, x, idx, length)
+
+
+def _sums_at_root_bwd(box, kernel, ndim, res, ct):
+    h, m, x, idx, length = res
+    pair, self_terms = _sums_pass(kernel, ndim)
+    ct = dict(zip(_SUMS, ct))
+    d_f, _, d_x = pair_sums_vjp(pair, dict(h=h, m=m), None, x, idx, box, ct, length=length)
+    _, self_vjp = jax.vjp(self_terms, h, m)
+    d_h, d_m = self_vjp(ct)
+    return d_f["h"] + d_h, d_f["m"] + d_m, d_x, None, None, None
+
+
+_sums_at_root_gathered.defvjp(_sums_at_root_fwd, _sums_at_root_bwd)
 
 
 def _residual(h, m, hfact, rho_sum, drho_dh, ndim):
@@ -114,13 +152,16 @@ def _residual(h, m, hfact, rho_sum, drho_dh, ndim):
 
 
 def solve_density(h0, m, hfact, x, idx, box: Box, kernel: Kernel, ndim: int, tol: float,
-                  max_iter: int, length=None) -> Density:
+                  max_iter: int, length=None, adjoint="autodiff") -> Density:
     """Solve for (h, ρ, Ω) starting from the guess ``h0`` (see module docstring).
 
     ``x`` (N, d) positions, ``idx`` (N, K) neighbour rows covering R max(h_a, h_b);
     ``length``: (N,) prefixes of the rows that hold those pairs at every h the solve
     visits (``NeighbourSearch.support_prefix``; the caller checks that they did, see
-    ``integrate.locate``), or None for the whole rows.
+    ``integrate.locate``), or None for the whole rows.  ``adjoint`` (``Config.adjoint``):
+    how reverse mode differentiates the pass at the root, JAX's own transpose of its
+    tangent ('autodiff', forward and reverse mode) or a gather pass ('gather', reverse
+    mode only; ``operators.pair_sums``).
     """
     h0 = jax.lax.stop_gradient(h0)
     step = step_tolerance(tol)
@@ -158,7 +199,8 @@ def solve_density(h0, m, hfact, x, idx, box: Box, kernel: Kernel, ndim: int, tol
 
     # one differentiable Newton step from the root: value unchanged to O(tol²),
     # derivative = implicit-function derivative
-    rho_sum, drho_dh_star, d2rho_dh2 = _sums_at_root(h_star, m, x, idx, length, box, kernel, ndim, extrapolated)
+    at_root = _sums_at_root_gathered if adjoint == "gather" else _sums_at_root
+    rho_sum, drho_dh_star, d2rho_dh2 = at_root(h_star, m, x, idx, length, box, kernel, ndim, extrapolated)
     g, dg = _residual(h_star, m, hfact, rho_sum, drho_dh_star, ndim)
     h = h_star - g / dg
     # Σ m ∂W/∂h at the differentiable h, to first order about h* (module docstring)

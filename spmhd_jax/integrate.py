@@ -136,7 +136,7 @@ def locate(x, h_guess, m, nl: NeighbourList, config: Config, params: Params, bat
 
     def solve(nl, h0, length):
         return solve_density(h0, m, params.hfact, x, nl.idx, config.box, config.kernel_fn,
-                             config.ndim, config.h_tol, config.h_max_iter, length=length)
+                             config.ndim, config.h_tol, config.h_max_iter, length=length, adjoint=config.adjoint)
 
     full = nl.listed
     guess = search.support_prefix(xs, hs, nl)

@@ -27,8 +27,10 @@ divergence used throughout (Price 2012, review eqs 43–44) are
 """
 from __future__ import annotations
 
+import functools
 from typing import NamedTuple
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 
@@ -88,11 +90,14 @@ def _pair(x_t_a, x_t, col, a_index, n, box: Box):
         if box.periodic[i]:
             d = d - L[i] * jnp.round(d / L[i])
         comps.append(d)
-    r = safe_sqrt(sum(d * d for d in comps))
+    return _geometry(j, valid, jnp.stack(comps))
+
+
+def _geometry(j, valid, dx):
+    """The ``Neighbour`` of the separations ``dx`` (d, N): r and r̂ (0 where r = 0)."""
+    r = safe_sqrt(sum(d * d for d in dx))
     inv_r = 1.0 / jnp.where(r > 0, r, 1.0)
-    dx = jnp.stack(comps)
-    rhat = jnp.stack([d * inv_r for d in comps])
-    return Neighbour(j=j, valid=valid, dx=dx, r=r, rhat=rhat)
+    return Neighbour(j=j, valid=valid, dx=dx, r=r, rhat=jnp.stack([d * inv_r for d in dx]))
 
 
 def _slot_loop(x_t_a, x_t, idx_t, a_index, n, box: Box, body, carry, length=None):
@@ -199,6 +204,150 @@ def _blocks(x_t_own, x_t, idx, body, carry, a_side, length, offset, n, box: Box,
     return jax.lax.fori_loop(0, n_blocks, one, carry)
 
 
+# ----------------------------------------------------------------------------------
+# pair sums over symmetric rows, with their reverse-mode derivative as a gather pass
+# ----------------------------------------------------------------------------------
+
+def _gather_tree(tree, j):
+    return jax.tree.map(lambda v: gather(v, j), tree)
+
+
+def _contract(g, s):
+    """Σ over the leading (component) axes of g s: (N,)."""
+    w = g * s
+    if w.ndim == 1:
+        return w
+    w = w.reshape(-1, w.shape[-1])
+    return sum(w[i] for i in range(w.shape[0]))
+
+
+def _pass(pair, fields, params, x, idx, length, sums, maxima, box: Box, block, track):
+    """The forward pass of ``pair_sums``; with ``track`` also the neighbour index of each
+    maximum (-1 where the start value stayed the maximum)."""
+    n = idx.shape[0]
+    carry = dict(s=sums, m=maxima)
+    if track:
+        carry["arg"] = jax.tree.map(lambda v: jnp.full(v.shape, -1, idx.dtype), maxima)
+
+    def body(c, nb, a):
+        s, cand = pair(a, _gather_tree(fields, nb.j), nb, params)
+        out = dict(s={k: c["s"][k] + s[k] for k in c["s"]},
+                   m={k: jnp.where(nb.valid, jnp.maximum(c["m"][k], cand[k]), c["m"][k]) for k in c["m"]})
+        if track:
+            out["arg"] = {k: jnp.where(nb.valid & (cand[k] > c["m"][k]), nb.j, c["arg"][k]) for k in c["m"]}
+        return out
+
+    return blocked_neighbour_loop(x, idx, box, body, carry, fields, block=block, length=length)
+
+
+def pair_sums_vjp(pair, fields, params, x, idx, box: Box, ct_sums, *, ct_maxima=None, arg=None, length=None,
+                  block=None):
+    """The cotangents (fields, params, x) of the pair sums of ``pair_sums`` for the
+    cotangents ``ct_sums`` of its sums (and ``ct_maxima`` of its maxima, whose pairs
+    ``arg`` holds), by one gather pass over the same rows (``pair_sums``' docstring); the
+    cotangents of the start values are ``ct_sums`` themselves and ``ct_maxima`` where
+    ``arg`` is -1."""
+    n = idx.shape[0]
+    ct_maxima = {} if ct_maxima is None else ct_maxima
+    arg = {} if arg is None else arg
+    index = jnp.arange(n, dtype=idx.dtype)
+    floats = lambda t: jax.tree.map(lambda v: v if jnp.issubdtype(v.dtype, jnp.inexact) else None, t)
+    theta = floats(params)
+    a_side = dict(f=fields, g=ct_sums, gm=ct_maxima, arg=arg, i=index)
+    carry = dict(f=jax.tree.map(jnp.zeros_like, fields), x=jnp.zeros(x.T.shape, x.dtype),
+                 th=jax.tree.map(lambda v: jnp.zeros(index.shape, v.dtype), theta))
+
+    def body(c, nb, a):
+        b, g_b = _gather_tree(fields, nb.j), _gather_tree(ct_sums, nb.j)
+        gm_b, arg_b = _gather_tree(ct_maxima, nb.j), _gather_tree(arg, nb.j)
+        th = jax.tree.map(lambda v: jnp.broadcast_to(v, a["i"].shape), theta)
+
+        def weighted(f_c, dx, th):
+            # <g_c, f(c, b)> + <g_b, f(b, c)>, the maxima's candidates where their pair holds the maximum;
+            # θ through f(c, b) only (f(b, c) is b's own pair: its θ part is summed where b is the a side)
+            p = eqx.combine(th, params)
+            s1, m1 = pair(f_c, b, _geometry(nb.j, nb.valid, dx), p)
+            s2, m2 = pair(b, f_c, _geometry(a["i"], nb.valid, -dx), jax.lax.stop_gradient(p))
+            total = sum(_contract(a["g"][k], s1[k]) + _contract(g_b[k], s2[k]) for k in s1)
+            for k in m1:
+                total = total + jnp.where(a["arg"][k] == nb.j, a["gm"][k] * m1[k], 0.0)
+                total = total + jnp.where(arg_b[k] == a["i"], gm_b[k] * m2[k], 0.0)
+            return jnp.sum(jnp.where(nb.valid, total, 0.0))
+
+        d_f, d_x, d_th = jax.grad(weighted, argnums=(0, 1, 2))(a["f"], nb.dx, th)
+        add = lambda u, v: jax.tree.map(jnp.add, u, v)
+        return dict(f=add(c["f"], d_f), x=c["x"] + d_x, th=add(c["th"], d_th))
+
+    out = blocked_neighbour_loop(x, idx, box, body, carry, a_side, block=block, length=length)
+    return out["f"], jax.tree.map(jnp.sum, out["th"]), out["x"].T
+
+
+def pair_sums(pair, fields, params, x, idx, box: Box, sums, maxima=None, *, length=None, block=None,
+              adjoint="autodiff"):
+    """Sums and maxima of a pair function over the rows ``idx``:
+
+        S_a = S⁰_a + Σ_{b in row a} s(a, b),      M_a = max(M⁰_a, max_{b in row a} m(a, b))
+
+    (a dict of each; the maxima over the real pairs), with ``s, m = pair(f_a, f_b, nb,
+    params)``: ``f_a`` the per-particle ``fields`` (a pytree, last axis N) cut to a block,
+    ``f_b`` the same fields gathered at the neighbours, ``nb`` the pair geometry
+    (``Neighbour``), ``params`` a pytree of scalars.  ``pair`` must be a function of those
+    alone (no per-particle arrays closed over, and not of ``nb.j``), so that the same
+    function evaluated on swapped sides, ``pair(f_b, f_a, nb(-dx), params)``, is the pair
+    (b, a).  One ``blocked_neighbour_loop`` (``length``, ``block``: its own).
+
+    ``adjoint``: how reverse mode differentiates the pass.  'autodiff': JAX's own (the
+    transpose of every gather is a scatter-add, and the slot loop stores per-slot
+    residuals); forward and reverse mode.  'gather': a custom VJP (reverse mode only).
+    The rows are symmetric: b is in the row of a exactly when a is in the row of b
+    (the search criterion is symmetric in a and b, ``neighbours``; the support prefixes
+    of ``length`` are the near entries of (3) there, also symmetric, or the whole rows;
+    a truncated row is a neighbour overflow, which fails the step).  So with the
+    cotangents Ḡ of the outputs, the cotangent of particle c's fields is a sum over its
+    own row,
+
+        f̄_c = Σ_{b in row c} [ (∂s(c, b)/∂f_c)ᵀ Ḡ_c + (∂s(b, c)/∂f_c)ᵀ Ḡ_b ],
+
+    x̄_c likewise with ∂/∂(x_c - x_b) (the minimum image is antisymmetric to the bit),
+    θ̄ = Σ_c Σ_b (∂s(c, b)/∂θ)ᵀ Ḡ_c, s(b, c) recomputed from the fields of b and c: one
+    gather pass (``pair_sums_vjp``), no scatter, nothing stored per slot.  A maximum's
+    cotangent goes to the candidate of the first pair in slot order that reached it
+    (JAX's own ``max`` splits a tie evenly; the two agree wherever the maximum is
+    unique), or to M⁰ where no pair exceeded it.
+    """
+    maxima = {} if maxima is None else maxima
+    if adjoint == "autodiff":
+        out = _pass(pair, fields, params, x, idx, length, sums, maxima, box, block, False)
+        return {**out["s"], **out["m"]}
+    if adjoint != "gather":
+        raise ValueError(f"pair_sums: adjoint={adjoint!r}; choose 'autodiff' or 'gather'")
+    return _gathered(pair, box, block, fields, params, x, idx, length, sums, maxima)
+
+
+@functools.partial(jax.custom_vjp, nondiff_argnums=(0, 1, 2))
+def _gathered(pair, box, block, fields, params, x, idx, length, sums, maxima):
+    out = _pass(pair, fields, params, x, idx, length, sums, maxima, box, block, False)
+    return {**out["s"], **out["m"]}
+
+
+def _gathered_fwd(pair, box, block, fields, params, x, idx, length, sums, maxima):
+    out = _pass(pair, fields, params, x, idx, length, sums, maxima, box, block, True)
+    return {**out["s"], **out["m"]}, (fields, params, x, idx, length, out["arg"])
+
+
+def _gathered_bwd(pair, box, block, res, ct):
+    fields, params, x, idx, length, arg = res
+    ct_s = {k: v for k, v in ct.items() if k not in arg}
+    ct_m = {k: ct[k] for k in arg}
+    d_f, d_p, d_x = pair_sums_vjp(pair, fields, params, x, idx, box, ct_s, ct_maxima=ct_m, arg=arg, length=length,
+                                  block=block)
+    d_start = {k: jnp.where(arg[k] < 0, ct_m[k], 0.0) for k in arg}
+    return d_f, d_p, d_x, None, None, ct_s, d_start
+
+
+_gathered.defvjp(_gathered_fwd, _gathered_bwd)
+
+
 def dot(a, b):
     """Dot product of component-major vectors (c, N) → (N,) (an explicit sum of
     products: a reduce over the short axis is slower in XLA's CPU loops)."""
@@ -246,15 +395,23 @@ def symmetric_curl_pair(Q_a, Q_b, rhat, m_b):
     return m_b * cross(pad3(rhat), Q_a + Q_b)
 
 
+def _one_pass(pair, fields, x, nl_idx, zeros, config, length):
+    """The sum of ``pair(a, b, nb) -> (c, N) or (N,)`` over the rows: one ``pair_sums``
+    pass (its gather adjoint where ``config.adjoint`` is 'gather')."""
+    out = pair_sums(lambda a, b, nb, params: (dict(s=pair(a, b, nb)), {}), fields, None, x, nl_idx, config.box,
+                    dict(s=zeros), length=length, adjoint=config.adjoint)
+    return out["s"]
+
+
 def difference_divergence(A_t, m, x, nl_idx, h, omega, rho, config, length=None):
     """(∇·A)_a = -(1/(Ω_a ρ_a)) Σ_b m_b (A_a - A_b)·r̂_ab F_ab(h_a) of a component-major
     (d, N) field, (N,): one neighbour pass."""
     d, kernel = config.ndim, config.kernel_fn
 
-    def body(c, nb, a):
-        return c + gather(m, nb.j) * dot(a["A"] - gather(A_t, nb.j), nb.rhat) * kernel.dw_dr(nb.r, a["h"], d)
+    def pair(a, b, nb):
+        return b["m"] * dot(a["A"] - b["A"], nb.rhat) * kernel.dw_dr(nb.r, a["h"], d)
 
-    c = blocked_neighbour_loop(x, nl_idx, config.box, body, jnp.zeros_like(m), dict(h=h, A=A_t), length=length)
+    c = _one_pass(pair, dict(h=h, A=A_t, m=m), x, nl_idx, jnp.zeros_like(m), config, length)
     return -c / (omega * rho)
 
 
@@ -263,12 +420,10 @@ def difference_curl(V_t, m, x, nl_idx, h, omega, rho, config, length=None):
     (3, N) field, (3, N): one neighbour pass."""
     d, kernel = config.ndim, config.kernel_fn
 
-    def body(C, nb, a):
-        w = gather(m, nb.j) * kernel.dw_dr(nb.r, a["h"], d)
-        return C + difference_curl_pair(a["V"] - gather(V_t, nb.j), nb.rhat, w)
+    def pair(a, b, nb):
+        return difference_curl_pair(a["V"] - b["V"], nb.rhat, b["m"] * kernel.dw_dr(nb.r, a["h"], d))
 
-    C = blocked_neighbour_loop(x, nl_idx, config.box, body, jnp.zeros((3,) + m.shape, m.dtype),
-                               dict(h=h, V=V_t), length=length)
+    C = _one_pass(pair, dict(h=h, V=V_t, m=m), x, nl_idx, jnp.zeros((3,) + m.shape, m.dtype), config, length)
     return C / (omega * rho)
 
 
@@ -278,12 +433,10 @@ def symmetric_gradient(phi, m, x, nl_idx, h, omega, rho, config, length=None):
     d, kernel = config.ndim, config.kernel_fn
     q = phi / (omega * rho * rho)
 
-    def body(c, nb, a):
-        g = lambda arr: gather(arr, nb.j)
-        return c + (g(m) * (a["q"] * kernel.dw_dr(nb.r, a["h"], d) + g(q) * kernel.dw_dr(nb.r, g(h), d))) * nb.rhat
+    def pair(a, b, nb):
+        return (b["m"] * (a["q"] * kernel.dw_dr(nb.r, a["h"], d) + b["q"] * kernel.dw_dr(nb.r, b["h"], d))) * nb.rhat
 
-    return rho * blocked_neighbour_loop(x, nl_idx, config.box, body, jnp.zeros((d,) + m.shape, m.dtype),
-                                        dict(h=h, q=q), length=length)
+    return rho * _one_pass(pair, dict(h=h, q=q, m=m), x, nl_idx, jnp.zeros((d,) + m.shape, m.dtype), config, length)
 
 
 def symmetric_curl(E_t, m, x, nl_idx, h, omega, rho, config, length=None):
@@ -291,14 +444,13 @@ def symmetric_curl(E_t, m, x, nl_idx, h, omega, rho, config, length=None):
     of a component-major (3, N) field, (3, N): one neighbour pass."""
     d, kernel = config.ndim, config.kernel_fn
 
-    def body(C, nb, a):
-        g = lambda arr: gather(arr, nb.j)
+    def pair(a, b, nb):
         ca = kernel.dw_dr(nb.r, a["h"], d) / (a["om"] * a["rho"] * a["rho"])
-        cb = kernel.dw_dr(nb.r, g(h), d) / (g(omega) * g(rho) * g(rho))
-        return C + symmetric_curl_pair(a["E"] * ca, g(E_t) * cb, nb.rhat, g(m))
+        cb = kernel.dw_dr(nb.r, b["h"], d) / (b["om"] * b["rho"] * b["rho"])
+        return symmetric_curl_pair(a["E"] * ca, b["E"] * cb, nb.rhat, b["m"])
 
-    return rho * blocked_neighbour_loop(x, nl_idx, config.box, body, jnp.zeros((3,) + m.shape, m.dtype),
-                                        dict(h=h, om=omega, rho=rho, E=E_t), length=length)
+    return rho * _one_pass(pair, dict(h=h, om=omega, rho=rho, E=E_t, m=m), x, nl_idx,
+                           jnp.zeros((3,) + m.shape, m.dtype), config, length)
 
 
 def difference_vector_gradient(V_t, m, x, nl_idx, h, omega, rho, config, length=None):
@@ -306,13 +458,12 @@ def difference_vector_gradient(V_t, m, x, nl_idx, h, omega, rho, config, length=
     component-major (3, N) field, as (3 d, N), row i d + j: one neighbour pass."""
     d, kernel = config.ndim, config.kernel_fn
 
-    def body(G, nb, a):
-        w = gather(m, nb.j) * kernel.dw_dr(nb.r, a["h"], d)
-        V_ab = a["V"] - gather(V_t, nb.j)
-        return G + jnp.stack([V_ab[i] * nb.rhat[j] * w for i in range(3) for j in range(d)])
+    def pair(a, b, nb):
+        w = b["m"] * kernel.dw_dr(nb.r, a["h"], d)
+        V_ab = a["V"] - b["V"]
+        return jnp.stack([V_ab[i] * nb.rhat[j] * w for i in range(3) for j in range(d)])
 
-    G = blocked_neighbour_loop(x, nl_idx, config.box, body, jnp.zeros((3 * d,) + m.shape, m.dtype),
-                               dict(h=h, V=V_t), length=length)
+    G = _one_pass(pair, dict(h=h, V=V_t, m=m), x, nl_idx, jnp.zeros((3 * d,) + m.shape, m.dtype), config, length)
     return -G / (omega * rho)
 
 

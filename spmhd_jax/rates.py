@@ -3,9 +3,9 @@
 ``TERMS`` lists the physics terms (``spmhd_jax.physics``, each a ``physics.term.PairTerm``)
 in the order they are evaluated.  ``compute_rates`` instantiates the enabled ones, lets
 each prepare its per-particle values (and run any extra pass it needs), and runs ONE
-fused loop over the neighbour slots (``operators.blocked_neighbour_loop``) whose body
-builds the shared ``PairContext`` once (kernel gradients at h_a and h_b, the b-side
-gathers, v_ab, B·r̂, ...) and calls every term's ``pair``; then each term's ``finish``
+fused loop over the neighbour slots (``operators.pair_sums``) whose body builds the
+shared ``PairContext`` once (kernel gradients at h_a and h_b, the b-side values, v_ab,
+B·r̂, ...) and calls every term's ``pair`` and ``peak``; then each term's ``finish``
 turns its sums into rates.  Which terms take part is decided while tracing, so a scene
 compiles only the terms it enables and XLA sees one loop body.  Adding a term: one
 class in its physics module and its place in ``TERMS`` (``docs/architecture.md``).
@@ -17,10 +17,10 @@ import jax.numpy as jnp
 
 from .config import Config, Params
 from .density import Density
-from .operators import blocked_neighbour_loop
+from .operators import pair_sums
 from .physics import cleaning, conductivity, hydro, mhd, nonideal, potentials, resistivity, viscosity
 from .physics.eos import pressure_and_sound_speed
-from .physics.term import RateInputs, RatesInProgress, SHARED_KEYS, pair_context, shared_a_side
+from .physics.term import RateInputs, RatesInProgress, SHARED_KEYS, pair_context, shared_fields
 from .state import Evolved
 
 
@@ -114,23 +114,25 @@ def compute_rates(v, u, alpha, alpha_B, psi, m, x, nl_idx, fluid: Fluid, config:
     inputs = RateInputs(v=v, u=u, alpha=alpha, alpha_B=alpha_B, psi=psi, potential=potential, m=m, x=x,
                         nl_idx=nl_idx, length=length, fluid=fluid, config=config, params=params)
     terms = [T() for T in enabled_terms(config)]
-    a_side = shared_a_side(inputs)
-    init = {}
+    fields = shared_fields(inputs)
+    sums, maxima = {}, {}
     for term in terms:
         for key, value in term.prepare(inputs).items():
-            if key in a_side or key in SHARED_KEYS:
+            if key in fields or key in SHARED_KEYS:
                 raise ValueError(f"{type(term).__name__} prepares {key!r}, which another term or the context holds")
-            a_side[key] = value
-        init.update(term.init(inputs))
+            fields[key] = value
+        sums.update(term.init(inputs))
+        maxima.update(term.maxima(inputs))
 
-    def body(acc, nb, a):
-        acc = dict(acc)
-        ctx = pair_context(nb, a, inputs)
+    def pair(a, b, nb, params):
+        ctx = pair_context(nb, a, b, params, config)
+        acc, peaks = {key: 0.0 for key in sums}, {}
         for term in terms:
             term.pair(acc, ctx)
-        return acc
+            peaks.update(term.peak(ctx))
+        return acc, peaks
 
-    acc = blocked_neighbour_loop(x, nl_idx, config.box, body, init, a_side, length=length)
+    acc = pair_sums(pair, fields, params, x, nl_idx, config.box, sums, maxima, length=length, adjoint=config.adjoint)
     out = RatesInProgress()
     for term in terms:
         term.finish(acc, inputs, out)

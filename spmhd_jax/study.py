@@ -146,14 +146,18 @@ def _labels(diagnostic):
 
 
 def objective(scene: Scene, diagnostic, names, n_steps: int, *, checkpoint=False,
-              time_average: bool = False, margin: float = 1.6):
+              time_average: bool = False, margin: float = 1.6, mode: str = "reverse"):
     """f(θ) -> (value, status code) for θ an array of the ``names`` (jitted), and θ0.
 
     ``diagnostic``: a name in DIAGNOSTICS, a callable f(carry, params), or a sequence of
     them (then the value is an array, one entry each: one run for all).  The initial
     state has the converged h of ``integrate.prepare`` and the neighbour list is
-    allocated here with ``margin`` (outside jit)."""
+    allocated here with ``margin`` (outside jit).  ``mode``: the derivative f is made
+    for, 'reverse' (its neighbour passes have the gather adjoint, Config.adjoint =
+    'gather': f admits no jvp) or 'forward' (JAX's own derivatives: jvp and vjp)."""
     names = _check_names(names)
+    if mode not in MODES:
+        raise ValueError(f"study: mode={mode!r}; choose one of {MODES}")
     if isinstance(n_steps, bool) or not isinstance(n_steps, int) or n_steps < 1:
         raise ValueError(f"study: n_steps={n_steps!r} must be an int >= 1")
     if checkpoint not in integrate.CHECKPOINTS:
@@ -166,7 +170,7 @@ def objective(scene: Scene, diagnostic, names, n_steps: int, *, checkpoint=False
         diags = [_resolve(d, state0) for d in diagnostic]
         diag = lambda c, p: jnp.stack([d(c, p) for d in diags])
     nl = integrate.allocate_neighbours(state0, scene.config, margin=margin)
-    config = scene.config
+    config = scene.config.replace(adjoint="gather" if mode == "reverse" else "autodiff")
 
     @jax.jit
     def f(theta):
@@ -222,7 +226,7 @@ def sensitivity(scene: Scene, diagnostic, params=("sigma_clean",), n_steps: int 
     names = _check_names(params)
     labels = _labels(diagnostic)
     f, theta0 = objective(scene, diagnostic, names, n_steps, checkpoint=checkpoint,
-                          time_average=time_average, margin=margin)
+                          time_average=time_average, margin=margin, mode=mode)
     (value, code), jac = value_and_jacobian(f, mode)(theta0)
     _raise_on_failure(code, "sensitivity")
     if labels is None:
@@ -242,7 +246,7 @@ def sweep(scene: Scene, diagnostic, name: str, values, n_steps: int = 20, *, mod
     if len(names) != 1:
         raise ValueError(f"sweep: one parameter name, got {names}")
     f, _ = objective(scene, diagnostic, names, n_steps, checkpoint=checkpoint,
-                     time_average=time_average, margin=margin)
+                     time_average=time_average, margin=margin, mode=mode)
     if _labels(diagnostic) is not None:
         raise ValueError("sweep: one diagnostic, not a sequence")
     vg = value_and_jacobian(f, mode)

@@ -22,7 +22,7 @@ DOCS = Path(__file__).resolve().parent.parent / "docs" / "options.md"
 CONFIG_DEFAULTS = dict(
     kernel="m4", eos="adiabatic", viscosity="morris_monaghan", conductivity=True, C_cour=0.3, C_force=0.25,
     h_tol=1e-4, h_max_iter=30, neighbour_backend="native", neighbour_skin=0.15, h_margin=0.02,
-    particle_order="none", mhd=False, induction="B/rho", euler_background=None, divb_form="source",
+    particle_order="none", adjoint="autodiff", mhd=False, induction="B/rho", euler_background=None, divb_form="source",
     tensile_correction=True,
     tensile_switch="beta_ramp", mhd_force="conservative", gradient_form="standard", resistivity="price2018",
     cleaning=True, cleaning_speed="global", nonideal=(), eta_function=None, C_eta=1.0 / (2.0 * math.pi),

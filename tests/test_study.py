@@ -24,7 +24,8 @@ def _check_against_fd(scene, diagnostics, names, n_steps, rtol, floor):
     against central differences with ε = 1e-5 max(|θ|, 1); entries with |FD| below
     ``floor`` times the row's largest are compared absolutely at rtol × that largest."""
     f, theta0 = study.objective(tight_h(scene), diagnostics, names, n_steps)
-    forward = study.value_and_jacobian(f, "forward")   # its primal output gives the FD values too
+    f_fwd, _ = study.objective(tight_h(scene), diagnostics, names, n_steps, mode="forward")
+    forward = study.value_and_jacobian(f_fwd, "forward")   # its primal output gives the FD values too
     (y0, code), jac_rev = study.value_and_jacobian(f, "reverse")(theta0)
     (y1, code_f), jac_fwd = forward(theta0)
     assert int(code) == 0 and int(code_f) == 0

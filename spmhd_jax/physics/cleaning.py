@@ -34,14 +34,13 @@ class HyperbolicCleaning(PairTerm):
         return config.mhd and config.cleaning
 
     def prepare(self, inputs):
-        self.psi = inputs.fluid.c_h * inputs.psi   # ψ = c_h ψ̃
-        return dict(psi=self.psi)
+        return dict(psi=inputs.fluid.c_h * inputs.psi)   # ψ = c_h ψ̃
 
     def init(self, inputs):
         return dict(gradpsi=inputs.zeros(inputs.ndim))
 
     def pair(self, acc, ctx):
-        acc["gradpsi"] = acc["gradpsi"] + symmetric_gradient_pair(ctx.a["psi"] * ctx.ca, ctx.g(self.psi) * ctx.cb,
+        acc["gradpsi"] = acc["gradpsi"] + symmetric_gradient_pair(ctx.a["psi"] * ctx.ca, ctx.b["psi"] * ctx.cb,
                                                                   ctx.nb.rhat, ctx.m_b)
 
     def finish(self, acc, inputs, out):

@@ -29,11 +29,9 @@ class Conductivity(PairTerm):
         return config.eos == "adiabatic" and config.conductivity
 
     def prepare(self, inputs):
-        self.u = inputs.u
-        self.alpha_u = inputs.params.alpha_u
         return dict(u=inputs.u)
 
     def pair(self, acc, ctx):
         acc["du"] = acc["du"] + ctx.m_b * conductivity_pair_term(
-            ctx.a["u"], ctx.g(self.u), ctx.P_a, ctx.P_b, ctx.rho_a, ctx.rho_b, ctx.om_a, ctx.om_b, ctx.F_a, ctx.F_b,
-            self.alpha_u)
+            ctx.a["u"], ctx.b["u"], ctx.P_a, ctx.P_b, ctx.rho_a, ctx.rho_b, ctx.om_a, ctx.om_b, ctx.F_a, ctx.F_b,
+            ctx.params.alpha_u)

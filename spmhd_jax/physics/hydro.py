@@ -33,15 +33,12 @@ class IsotropicStress(PairTerm):
         return True
 
     def prepare(self, inputs):
-        self.alpha = inputs.alpha
         self.viscous = inputs.config.viscosity != "none"
         self.adiabatic = inputs.config.eos == "adiabatic"
         a = dict(alpha=inputs.alpha)
         if inputs.config.mhd:
-            self.Pm = jnp.sum(inputs.fluid.B * inputs.fluid.B, axis=1) / (2 * inputs.params.mu0)
-            a["Pm"] = self.Pm
+            a["Pm"] = jnp.sum(inputs.fluid.B * inputs.fluid.B, axis=1) / (2 * inputs.params.mu0)
         self.mhd = inputs.config.mhd
-        self.beta_av = inputs.params.beta_av
         return a
 
     def init(self, inputs):
@@ -53,11 +50,12 @@ class IsotropicStress(PairTerm):
     def pair(self, acc, ctx):
         gas_a, gas_b = ctx.P_a, ctx.P_b
         if self.viscous:
-            gas_a = gas_a + viscous_pressure(ctx.rho_a, ctx.a["alpha"], ctx.vf_a, ctx.vdotr, self.beta_av)
-            gas_b = gas_b + viscous_pressure(ctx.rho_b, ctx.g(self.alpha), ctx.vf_b, ctx.vdotr, self.beta_av)
+            beta_av = ctx.params.beta_av
+            gas_a = gas_a + viscous_pressure(ctx.rho_a, ctx.a["alpha"], ctx.vf_a, ctx.vdotr, beta_av)
+            gas_b = gas_b + viscous_pressure(ctx.rho_b, ctx.b["alpha"], ctx.vf_b, ctx.vdotr, beta_av)
         iso_a, iso_b = gas_a, gas_b
         if self.mhd:
-            iso_a, iso_b = gas_a + ctx.a["Pm"], gas_b + ctx.g(self.Pm)
+            iso_a, iso_b = gas_a + ctx.a["Pm"], gas_b + ctx.b["Pm"]
         acc["dv"] = acc["dv"] + ctx.m_b * pad3(-(iso_a * ctx.ca_f + iso_b * ctx.cb_f) * ctx.nb.rhat)
         if self.adiabatic:
             acc["du"] = acc["du"] + ctx.m_b * (gas_a * ctx.ca_f * ctx.vdotr)
@@ -89,10 +87,12 @@ class VelocityDivergence(PairTerm):
 class CourantSignalSpeed(PairTerm):
     """The signal speed of the Courant condition (Price et al. 2018 eq. 73 with α^AV = 1):
 
-        v_sig,a = max_b [v_fast,a + β_AV max(-v_ab·r̂_ab, 0)]
+        v_sig,a = max_b [v_fast,a + β_AV max(-v_ab·r̂_ab, 0)] = v_fast,a + β_AV max_b max(-v_ab·r̂_ab, 0)
 
     over the neighbours inside the kernel supports, r < R max(h_a, h_b) (not the list's
-    skin pairs, which would make Δt depend on the skin; padding, r̂ = 0, gives v_fast,a)."""
+    skin pairs, which would make Δt depend on the skin); v_fast,a without an approaching
+    neighbour.  The two forms are equal to the bit (rounding is monotonic, β_AV ≥ 0); the
+    loop keeps the running maximum of the approach speed."""
 
     @staticmethod
     def enabled(config) -> bool:
@@ -100,16 +100,14 @@ class CourantSignalSpeed(PairTerm):
 
     def prepare(self, inputs):
         self.support = inputs.config.kernel_fn.radius
-        self.beta_av = inputs.params.beta_av
         return {}
 
-    def init(self, inputs):
-        return dict(vsig=inputs.fluid.vfast)
+    def maxima(self, inputs):
+        return dict(approach=inputs.zeros())
 
-    def pair(self, acc, ctx):
+    def peak(self, ctx):
         inside = ctx.nb.r < self.support * jnp.maximum(ctx.h_a, ctx.h_b)
-        approach = jnp.where(inside, jnp.maximum(-ctx.vdotr, 0.0), 0.0)
-        acc["vsig"] = jnp.maximum(acc["vsig"], ctx.vf_a + self.beta_av * approach)
+        return dict(approach=jnp.where(inside, jnp.maximum(-ctx.vdotr, 0.0), 0.0))
 
     def finish(self, acc, inputs, out):
-        out.vsig = acc["vsig"]
+        out.vsig = inputs.fluid.vfast + inputs.params.beta_av * acc["approach"]

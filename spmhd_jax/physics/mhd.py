@@ -77,18 +77,18 @@ class MagneticForce(PairTerm):
 
     def prepare(self, inputs):
         self.morris = inputs.config.mhd_force == "morris1996"
-        self.mu0 = inputs.params.mu0
         return {}
 
     def init(self, inputs):
         return dict(divB_sym=inputs.zeros())
 
     def pair(self, acc, ctx):
+        mu0 = ctx.params.mu0
         if self.morris:
             F_bar = 0.5 * (ctx.F_a / ctx.om_a + ctx.F_b / ctx.om_b)
-            tension = (ctx.B_b * ctx.Bdr_b - ctx.B_a * ctx.Bdr_a) * (F_bar / (self.mu0 * ctx.rho_a * ctx.rho_b))
+            tension = (ctx.B_b * ctx.Bdr_b - ctx.B_a * ctx.Bdr_a) * (F_bar / (mu0 * ctx.rho_a * ctx.rho_b))
         else:
-            tension = (ctx.B_a * (ctx.Bdr_a * ctx.ca_f) + ctx.B_b * (ctx.Bdr_b * ctx.cb_f)) / self.mu0
+            tension = (ctx.B_a * (ctx.Bdr_a * ctx.ca_f) + ctx.B_b * (ctx.Bdr_b * ctx.cb_f)) / mu0
         acc["dv"] = acc["dv"] + ctx.m_b * tension
         acc["divB_sym"] = acc["divB_sym"] + ctx.m_b * (ctx.Bdr_a * ctx.ca_f + ctx.Bdr_b * ctx.cb_f)
 

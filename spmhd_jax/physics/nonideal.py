@@ -226,7 +226,7 @@ class NonIdealMHD(PairTerm):
         return dict(curlE=inputs.zeros(3))
 
     def pair(self, acc, ctx):
-        acc["curlE"] = acc["curlE"] + symmetric_curl_pair(ctx.a["E"] * ctx.ca, ctx.g(self.E) * ctx.cb, ctx.nb.rhat,
+        acc["curlE"] = acc["curlE"] + symmetric_curl_pair(ctx.a["E"] * ctx.ca, ctx.b["E"] * ctx.cb, ctx.nb.rhat,
                                                           ctx.m_b)
 
     def finish(self, acc, inputs, out):

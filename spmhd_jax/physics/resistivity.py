@@ -76,7 +76,6 @@ class ArtificialResistivity(PairTerm):
         config, params, f = inputs.config, inputs.params, inputs.fluid
         self.kind = config.resistivity
         self.adiabatic = config.eos == "adiabatic"
-        self.mu0, self.alpha_B_max = params.mu0, params.alpha_B
         self.per_particle = self.kind in ("tricco_price2013", "price_monaghan2005")
         if self.kind == "tricco_price2013":
             grad_B = field_gradient_norm(inputs.m, inputs.x, inputs.nl_idx, f, config, inputs.length)
@@ -85,8 +84,7 @@ class ArtificialResistivity(PairTerm):
             self.alpha_B = inputs.alpha_B
         if not self.per_particle:
             return {}
-        self.aBvf = self.alpha_B * f.vfast   # α_B,a v_f,a of the pair speed ½(α_B,a v_f,a + α_B,b v_f,b)
-        return dict(aBvf=self.aBvf)
+        return dict(aBvf=self.alpha_B * f.vfast)   # α_B,a v_f,a of the pair speed ½(α_B,a v_f,a + α_B,b v_f,b)
 
     def init(self, inputs):
         acc = dict(dB_res=inputs.zeros(3))
@@ -98,17 +96,17 @@ class ArtificialResistivity(PairTerm):
         if self.kind == "price_monaghan2005":
             acc["curlB"] = acc["curlB"] + difference_curl_pair(ctx.B_ab, ctx.nb.rhat, ctx.m_b * ctx.F_a)
         if self.per_particle:
-            v_B = 0.5 * (ctx.a["aBvf"] + ctx.g(self.aBvf))
+            v_B = 0.5 * (ctx.a["aBvf"] + ctx.b["aBvf"])
         else:
-            v_B = self.alpha_B_max * shear_signal_speed(ctx.v_ab, ctx.nb.rhat)
+            v_B = ctx.params.alpha_B * shear_signal_speed(ctx.v_ab, ctx.nb.rhat)
         res = resistive_coefficient(v_B, ctx.F_a, ctx.F_b, ctx.om_a, ctx.om_b, ctx.rho_a, ctx.rho_b)
         acc["dB_res"] = acc["dB_res"] + (ctx.m_b * res) * ctx.B_ab
         if self.adiabatic:   # the isothermal EOS evolves no u
-            acc["du"] = acc["du"] + resistive_heating(ctx.m_b, res, ctx.B_ab, self.mu0)
+            acc["du"] = acc["du"] + resistive_heating(ctx.m_b, res, ctx.B_ab, ctx.params.mu0)
 
     def finish(self, acc, inputs, out):
         f = inputs.fluid
-        out.alphaB = self.alpha_B if self.per_particle else jnp.full_like(f.rho, self.alpha_B_max)
+        out.alphaB = self.alpha_B if self.per_particle else jnp.full_like(f.rho, inputs.params.alpha_B)
         out.dB.append(acc["dB_res"].T * f.rho[:, None])
         if self.kind == "price_monaghan2005":
             curl_norm = safe_sqrt(jnp.sum(acc["curlB"] ** 2, axis=0)) / (f.omega * f.rho)

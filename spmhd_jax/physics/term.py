@@ -7,14 +7,23 @@ slots (``operators.blocked_neighbour_loop``).  A term is a class with
     prepare(inputs) -> dict    per-particle values the term brings, full arrays with N
                                as their last axis (any extra neighbour pass it needs,
                                e.g. the current density of non-ideal MHD, runs here);
-                               the loop hands them to ``pair`` cut to the block as
-                               ``ctx.a[key]``; b-side values are gathered with
-                               ``ctx.g(full_array)`` from what the term kept on ``self``
-    init(inputs) -> dict       its accumulators (last axis N), zero or a start value
-    pair(acc, ctx)             adds its pair sums into ``acc`` (a dict it may update in
-                               place; it may add to another term's accumulator, e.g.
-                               every force adds to ``"dv"``)
-    finish(acc, inputs, out)   turns the sums into rates on ``out`` (``RatesInProgress``)
+                               the loop hands them to ``pair`` as ``ctx.a[key]`` (the
+                               block's) and ``ctx.b[key]`` (the neighbours')
+    init(inputs) -> dict       its sums' start values (last axis N), zero or not
+    maxima(inputs) -> dict     its running maxima's start values (last axis N)
+    pair(acc, ctx)             adds its pair's terms into ``acc``, the slot's terms of
+                               every sum (a dict it updates in place; it may add to
+                               another term's sum, e.g. every force adds to ``"dv"``)
+    peak(ctx) -> dict          its pair's candidates for its maxima
+    finish(acc, inputs, out)   turns the sums and maxima into rates on ``out``
+                               (``RatesInProgress``)
+
+``pair`` and ``peak`` read the pair only through ``ctx``: its a-side and b-side values,
+its geometry and ``ctx.params``, never arrays or parameters kept on ``self`` (only
+static choices).  So the loop is a function of its explicit inputs, and the same code
+evaluated with the sides swapped is the pair (b, a): the reverse-mode derivative of the
+loop is then a gather pass over the same rows (``operators.pair_sums``,
+``Config.adjoint``).
 
 Terms are instantiated afresh for every trace of ``compute_rates``, in the order of
 ``rates.TERMS``: ``pair`` is called in that order for each slot and ``finish`` in that
@@ -29,11 +38,11 @@ Sign conventions (``operators``): ``dx = x_a - x_b``, ``r̂ = dx/r``,
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from typing import Any, Callable, NamedTuple, Optional
+from typing import Any, NamedTuple, Optional
 
 import jax.numpy as jnp
 
-from ..operators import Neighbour, dot, gather
+from ..operators import Neighbour, dot
 
 
 class RateInputs(NamedTuple):
@@ -66,15 +75,17 @@ class RateInputs(NamedTuple):
 class PairContext(NamedTuple):
     """What several terms share at one neighbour slot, computed once per slot.
 
-    a-side values are the block's (``a``); b-side values are gathered.  ``ca``, ``cb``
+    a-side values are the block's (``a``), b-side values the neighbours' (``b``), both
+    dicts of the shared and prepared per-particle values.  ``ca``, ``cb``
     are F(h_a)/(Ω_a ρ_a²), F(h_b)/(Ω_b ρ_b²); ``ca_f``, ``cb_f`` the same factors of the
     momentum and matching energy terms, which the geometric density average (Wissing &
     Shen 2020) turns into F/(Ω ρ_a ρ_b).  The magnetic entries are None without MHD.
     """
 
     nb: Neighbour
-    g: Callable               # g(full array) -> its b-side values at this slot
-    a: dict                   # every term's prepared a-side values, cut to the block
+    a: dict                   # the a-side values (shared and prepared), cut to the block
+    b: dict                   # the same values of the neighbours at this slot
+    params: Any               # config.Params
     m_b: jnp.ndarray
     h_a: jnp.ndarray
     h_b: jnp.ndarray
@@ -101,42 +112,41 @@ class PairContext(NamedTuple):
     Bdr_b: Optional[jnp.ndarray] = None
 
 
-# the a-side values every context needs (keys of ``shared_a_side``)
-SHARED_KEYS = ("h", "rho", "om", "P", "vf", "v", "B")
+# the per-particle values every context needs (keys of ``shared_fields``)
+SHARED_KEYS = ("h", "rho", "om", "P", "vf", "v", "B", "m")
 
 
-def shared_a_side(inputs: RateInputs) -> dict:
-    """The per-particle values ``pair_context`` reads on the a side (component-major
+def shared_fields(inputs: RateInputs) -> dict:
+    """The per-particle values ``pair_context`` reads on either side (component-major
     vectors); B only with MHD."""
     f = inputs.fluid
-    a = dict(h=f.h, rho=f.rho, om=f.omega, P=f.P, vf=f.vfast, v=inputs.v.T)
+    a = dict(h=f.h, rho=f.rho, om=f.omega, P=f.P, vf=f.vfast, v=inputs.v.T, m=inputs.m)
     if inputs.config.mhd:
         a["B"] = f.B.T
     return a
 
 
-def pair_context(nb: Neighbour, a: dict, inputs: RateInputs) -> PairContext:
-    """The shared quantities of one slot (``nb``) for the block whose a-side values are ``a``."""
-    f, config = inputs.fluid, inputs.config
+def pair_context(nb: Neighbour, a: dict, b: dict, params, config) -> PairContext:
+    """The shared quantities of one slot (``nb``) from the a-side values ``a`` (the
+    block's) and the b-side values ``b`` (its neighbours')."""
     d, kernel = config.ndim, config.kernel_fn
-    g = lambda arr: gather(arr, nb.j)
     h_a, rho_a, om_a = a["h"], a["rho"], a["om"]
-    rho_b, om_b = g(f.rho), g(f.omega)
+    rho_b, om_b = b["rho"], b["om"]
     F_a = kernel.dw_dr(nb.r, h_a, d)
-    F_b = kernel.dw_dr(nb.r, g(f.h), d)
+    F_b = kernel.dw_dr(nb.r, b["h"], d)
     ca = F_a / (om_a * rho_a * rho_a)
     cb = F_b / (om_b * rho_b * rho_b)
     if config.gradient_form == "geometric":
         ca_f, cb_f = F_a / (om_a * rho_a * rho_b), F_b / (om_b * rho_a * rho_b)
     else:
         ca_f, cb_f = ca, cb
-    v_ab = a["v"] - g(inputs.v.T)
+    v_ab = a["v"] - b["v"]
     magnetic = {}
     if config.mhd:
-        B_a, B_b = a["B"], g(f.B.T)
+        B_a, B_b = a["B"], b["B"]
         magnetic = dict(B_a=B_a, B_b=B_b, B_ab=B_a - B_b, Bdr_a=dot(B_a[:d], nb.rhat), Bdr_b=dot(B_b[:d], nb.rhat))
-    return PairContext(nb=nb, g=g, a=a, m_b=g(inputs.m), h_a=h_a, h_b=g(f.h), rho_a=rho_a, rho_b=rho_b,
-                       om_a=om_a, om_b=om_b, P_a=a["P"], P_b=g(f.P), vf_a=a["vf"], vf_b=g(f.vfast),
+    return PairContext(nb=nb, a=a, b=b, params=params, m_b=b["m"], h_a=h_a, h_b=b["h"], rho_a=rho_a, rho_b=rho_b,
+                       om_a=om_a, om_b=om_b, P_a=a["P"], P_b=b["P"], vf_a=a["vf"], vf_b=b["vf"],
                        F_a=F_a, F_b=F_b, ca=ca, cb=cb, ca_f=ca_f, cb_f=cb_f, v_ab=v_ab,
                        vdotr=dot(v_ab[:d], nb.rhat), **magnetic)
 
@@ -174,8 +184,14 @@ class PairTerm(ABC):
     def init(self, inputs: RateInputs) -> dict:
         return {}
 
+    def maxima(self, inputs: RateInputs) -> dict:
+        return {}
+
     def pair(self, acc: dict, ctx: PairContext) -> None:
         pass
+
+    def peak(self, ctx: PairContext) -> dict:
+        return {}
 
     def finish(self, acc: dict, inputs: RateInputs, out: RatesInProgress) -> None:
         pass
