@@ -221,7 +221,12 @@ def _contract(g, s):
     return sum(w[i] for i in range(w.shape[0]))
 
 
-def _pass(pair, fields, params, x, idx, length, sums, maxima, box: Box, block, track):
+def _evaluate(pair, context, a, b, nb, params):
+    """``pair``'s (sums, candidates) of one slot (``pair_sums``' two forms)."""
+    return pair(a, b, nb, params) if context is None else pair(context[0](a, b, nb), params)
+
+
+def _pass(pair, context, fields, params, x, idx, length, sums, maxima, box: Box, block, track):
     """The forward pass of ``pair_sums``; with ``track`` also the neighbour index of each
     maximum (-1 where the start value stayed the maximum)."""
     n = idx.shape[0]
@@ -230,7 +235,7 @@ def _pass(pair, fields, params, x, idx, length, sums, maxima, box: Box, block, t
         carry["arg"] = jax.tree.map(lambda v: jnp.full(v.shape, -1, idx.dtype), maxima)
 
     def body(c, nb, a):
-        s, cand = pair(a, _gather_tree(fields, nb.j), nb, params)
+        s, cand = _evaluate(pair, context, a, _gather_tree(fields, nb.j), nb, params)
         out = dict(s={k: c["s"][k] + s[k] for k in c["s"]},
                    m={k: jnp.where(nb.valid, jnp.maximum(c["m"][k], cand[k]), c["m"][k]) for k in c["m"]})
         if track:
@@ -241,7 +246,7 @@ def _pass(pair, fields, params, x, idx, length, sums, maxima, box: Box, block, t
 
 
 def pair_sums_vjp(pair, fields, params, x, idx, box: Box, ct_sums, *, ct_maxima=None, arg=None, length=None,
-                  block=None):
+                  block=None, context=None):
     """The cotangents (fields, params, x) of the pair sums of ``pair_sums`` for the
     cotangents ``ct_sums`` of its sums (and ``ct_maxima`` of its maxima, whose pairs
     ``arg`` holds), by one gather pass over the same rows (``pair_sums``' docstring); the
@@ -266,8 +271,13 @@ def pair_sums_vjp(pair, fields, params, x, idx, box: Box, ct_sums, *, ct_maxima=
             # <g_c, f(c, b)> + <g_b, f(b, c)>, the maxima's candidates where their pair holds the maximum;
             # θ through f(c, b) only (f(b, c) is b's own pair: its θ part is summed where b is the a side)
             p = eqx.combine(th, params)
-            s1, m1 = pair(f_c, b, _geometry(nb.j, nb.valid, dx), p)
-            s2, m2 = pair(b, f_c, _geometry(a["i"], nb.valid, -dx), jax.lax.stop_gradient(p))
+            if context is None:
+                s1, m1 = pair(f_c, b, _geometry(nb.j, nb.valid, dx), p)
+                s2, m2 = pair(b, f_c, _geometry(a["i"], nb.valid, -dx), jax.lax.stop_gradient(p))
+            else:   # the reversed pair from the same context values
+                ctx = context[0](f_c, b, _geometry(nb.j, nb.valid, dx))
+                s1, m1 = pair(ctx, p)
+                s2, m2 = pair(context[1](ctx), jax.lax.stop_gradient(p))
             total = sum(_contract(a["g"][k], s1[k]) + _contract(g_b[k], s2[k]) for k in s1)
             for k in m1:
                 total = total + jnp.where(a["arg"][k] == nb.j, a["gm"][k] * m1[k], 0.0)
@@ -283,7 +293,7 @@ def pair_sums_vjp(pair, fields, params, x, idx, box: Box, ct_sums, *, ct_maxima=
 
 
 def pair_sums(pair, fields, params, x, idx, box: Box, sums, maxima=None, *, length=None, block=None,
-              adjoint="autodiff"):
+              adjoint="autodiff", context=None):
     """Sums and maxima of a pair function over the rows ``idx``:
 
         S_a = S⁰_a + Σ_{b in row a} s(a, b),      M_a = max(M⁰_a, max_{b in row a} m(a, b))
@@ -314,33 +324,39 @@ def pair_sums(pair, fields, params, x, idx, box: Box, sums, maxima=None, *, leng
     cotangent goes to the candidate of the first pair in slot order that reached it
     (JAX's own ``max`` splits a tie evenly; the two agree wherever the maximum is
     unique), or to M⁰ where no pair exceeded it.
+
+    ``context``: None, or (build, swap) for a pair function in two stages,
+    ``s, m = pair(build(f_a, f_b, nb), params)``, where ``swap(build(f_a, f_b, nb))`` is
+    ``build(f_b, f_a, nb(-dx))`` computed from the first's values (the sides exchanged,
+    r̂ and the differences negated): the gather pass then evaluates the reversed pair
+    from the shared values, and differentiates them once.
     """
     maxima = {} if maxima is None else maxima
     if adjoint == "autodiff":
-        out = _pass(pair, fields, params, x, idx, length, sums, maxima, box, block, False)
+        out = _pass(pair, context, fields, params, x, idx, length, sums, maxima, box, block, False)
         return {**out["s"], **out["m"]}
     if adjoint != "gather":
         raise ValueError(f"pair_sums: adjoint={adjoint!r}; choose 'autodiff' or 'gather'")
-    return _gathered(pair, box, block, fields, params, x, idx, length, sums, maxima)
+    return _gathered(pair, context, box, block, fields, params, x, idx, length, sums, maxima)
 
 
-@functools.partial(jax.custom_vjp, nondiff_argnums=(0, 1, 2))
-def _gathered(pair, box, block, fields, params, x, idx, length, sums, maxima):
-    out = _pass(pair, fields, params, x, idx, length, sums, maxima, box, block, False)
+@functools.partial(jax.custom_vjp, nondiff_argnums=(0, 1, 2, 3))
+def _gathered(pair, context, box, block, fields, params, x, idx, length, sums, maxima):
+    out = _pass(pair, context, fields, params, x, idx, length, sums, maxima, box, block, False)
     return {**out["s"], **out["m"]}
 
 
-def _gathered_fwd(pair, box, block, fields, params, x, idx, length, sums, maxima):
-    out = _pass(pair, fields, params, x, idx, length, sums, maxima, box, block, True)
+def _gathered_fwd(pair, context, box, block, fields, params, x, idx, length, sums, maxima):
+    out = _pass(pair, context, fields, params, x, idx, length, sums, maxima, box, block, True)
     return {**out["s"], **out["m"]}, (fields, params, x, idx, length, out["arg"])
 
 
-def _gathered_bwd(pair, box, block, res, ct):
+def _gathered_bwd(pair, context, box, block, res, ct):
     fields, params, x, idx, length, arg = res
     ct_s = {k: v for k, v in ct.items() if k not in arg}
     ct_m = {k: ct[k] for k in arg}
     d_f, d_p, d_x = pair_sums_vjp(pair, fields, params, x, idx, box, ct_s, ct_maxima=ct_m, arg=arg, length=length,
-                                  block=block)
+                                  block=block, context=context)
     d_start = {k: jnp.where(arg[k] < 0, ct_m[k], 0.0) for k in arg}
     return d_f, d_p, d_x, None, None, ct_s, d_start
 

@@ -20,7 +20,7 @@ from .density import Density
 from .operators import pair_sums
 from .physics import cleaning, conductivity, hydro, mhd, nonideal, potentials, resistivity, viscosity
 from .physics.eos import pressure_and_sound_speed
-from .physics.term import RateInputs, RatesInProgress, SHARED_KEYS, pair_context, shared_fields
+from .physics.term import PairContext, RateInputs, RatesInProgress, SHARED_KEYS, pair_context, shared_fields
 from .state import Evolved
 
 
@@ -124,15 +124,17 @@ def compute_rates(v, u, alpha, alpha_B, psi, m, x, nl_idx, fluid: Fluid, config:
         sums.update(term.init(inputs))
         maxima.update(term.maxima(inputs))
 
-    def pair(a, b, nb, params):
-        ctx = pair_context(nb, a, b, params, config)
+    def pair(ctx, params):
+        ctx = ctx._replace(params=params)
         acc, peaks = {key: 0.0 for key in sums}, {}
         for term in terms:
             term.pair(acc, ctx)
             peaks.update(term.peak(ctx))
         return acc, peaks
 
-    acc = pair_sums(pair, fields, params, x, nl_idx, config.box, sums, maxima, length=length, adjoint=config.adjoint)
+    context = (lambda a, b, nb: pair_context(nb, a, b, config), PairContext.swapped)
+    acc = pair_sums(pair, fields, params, x, nl_idx, config.box, sums, maxima, length=length, adjoint=config.adjoint,
+                    context=context)
     out = RatesInProgress()
     for term in terms:
         term.finish(acc, inputs, out)

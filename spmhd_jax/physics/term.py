@@ -85,7 +85,6 @@ class PairContext(NamedTuple):
     nb: Neighbour
     a: dict                   # the a-side values (shared and prepared), cut to the block
     b: dict                   # the same values of the neighbours at this slot
-    params: Any               # config.Params
     m_b: jnp.ndarray
     h_a: jnp.ndarray
     h_b: jnp.ndarray
@@ -110,6 +109,21 @@ class PairContext(NamedTuple):
     B_ab: Optional[jnp.ndarray] = None
     Bdr_a: Optional[jnp.ndarray] = None  # B_a·r̂_ab
     Bdr_b: Optional[jnp.ndarray] = None
+    params: Any = None        # config.Params
+
+    def swapped(self) -> "PairContext":
+        """The context of the pair (b, a) from this one's values: the sides exchanged,
+        r̂, v_ab, B_ab and B·r̂ negated (v·r̂ is unchanged); ``nb.j`` is left as it is
+        (the terms do not read it)."""
+        nb = self.nb
+        magnetic = {}
+        if self.B_a is not None:
+            magnetic = dict(B_a=self.B_b, B_b=self.B_a, B_ab=-self.B_ab, Bdr_a=-self.Bdr_b, Bdr_b=-self.Bdr_a)
+        return PairContext(nb=Neighbour(j=nb.j, valid=nb.valid, dx=-nb.dx, r=nb.r, rhat=-nb.rhat), a=self.b, b=self.a,
+                           m_b=self.a["m"], h_a=self.h_b, h_b=self.h_a, rho_a=self.rho_b, rho_b=self.rho_a,
+                           om_a=self.om_b, om_b=self.om_a, P_a=self.P_b, P_b=self.P_a, vf_a=self.vf_b, vf_b=self.vf_a,
+                           F_a=self.F_b, F_b=self.F_a, ca=self.cb, cb=self.ca, ca_f=self.cb_f, cb_f=self.ca_f,
+                           v_ab=-self.v_ab, vdotr=self.vdotr, params=self.params, **magnetic)
 
 
 # the per-particle values every context needs (keys of ``shared_fields``)
@@ -126,9 +140,10 @@ def shared_fields(inputs: RateInputs) -> dict:
     return a
 
 
-def pair_context(nb: Neighbour, a: dict, b: dict, params, config) -> PairContext:
+def pair_context(nb: Neighbour, a: dict, b: dict, config) -> PairContext:
     """The shared quantities of one slot (``nb``) from the a-side values ``a`` (the
-    block's) and the b-side values ``b`` (its neighbours')."""
+    block's) and the b-side values ``b`` (its neighbours'); ``params`` is set by the
+    caller (``rates.compute_rates``)."""
     d, kernel = config.ndim, config.kernel_fn
     h_a, rho_a, om_a = a["h"], a["rho"], a["om"]
     rho_b, om_b = b["rho"], b["om"]
@@ -145,7 +160,7 @@ def pair_context(nb: Neighbour, a: dict, b: dict, params, config) -> PairContext
     if config.mhd:
         B_a, B_b = a["B"], b["B"]
         magnetic = dict(B_a=B_a, B_b=B_b, B_ab=B_a - B_b, Bdr_a=dot(B_a[:d], nb.rhat), Bdr_b=dot(B_b[:d], nb.rhat))
-    return PairContext(nb=nb, a=a, b=b, params=params, m_b=b["m"], h_a=h_a, h_b=b["h"], rho_a=rho_a, rho_b=rho_b,
+    return PairContext(nb=nb, a=a, b=b, m_b=b["m"], h_a=h_a, h_b=b["h"], rho_a=rho_a, rho_b=rho_b,
                        om_a=om_a, om_b=om_b, P_a=a["P"], P_b=b["P"], vf_a=a["vf"], vf_b=b["vf"],
                        F_a=F_a, F_b=F_b, ca=ca, cb=cb, ca_f=ca_f, cb_f=cb_f, v_ab=v_ab,
                        vdotr=dot(v_ab[:d], nb.rhat), **magnetic)
