@@ -212,6 +212,24 @@ def _gather_tree(tree, j):
     return jax.tree.map(lambda v: gather(v, j), tree)
 
 
+class _Rows(tuple):
+    """The rows of a component-major (c, N) array (``_rows``)."""
+
+
+jax.tree_util.register_pytree_node(_Rows, lambda r: (tuple(r), None), lambda _, rows: _Rows(rows))
+
+
+def _rows(tree):
+    """``tree`` with each (c, N) leaf as the tuple of its c rows."""
+    return jax.tree.map(lambda v: _Rows(v[i] for i in range(v.shape[0])) if v.ndim == 2 else v, tree)
+
+
+def _stacked(tree):
+    """The inverse of ``_rows``."""
+    return jax.tree.map(lambda v: jnp.stack(v) if isinstance(v, _Rows) else v, tree,
+                        is_leaf=lambda v: isinstance(v, _Rows))
+
+
 def _contract(g, s):
     """Σ over the leading (component) axes of g s: (N,)."""
     w = g * s
@@ -259,7 +277,8 @@ def pair_sums_vjp(pair, fields, params, x, idx, box: Box, ct_sums, *, ct_maxima=
     floats = lambda t: jax.tree.map(lambda v: v if jnp.issubdtype(v.dtype, jnp.inexact) else None, t)
     theta = floats(params)
     a_side = dict(f=fields, g=ct_sums, gm=ct_maxima, arg=arg, i=index)
-    carry = dict(f=jax.tree.map(jnp.zeros_like, fields), x=jnp.zeros(x.T.shape, x.dtype),
+    carry = dict(f=_rows(jax.tree.map(jnp.zeros_like, fields)),
+                 x=tuple(jnp.zeros(x.shape[:1], x.dtype) for _ in range(x.shape[1])),
                  th=jax.tree.map(lambda v: jnp.zeros(index.shape, v.dtype), theta))
 
     def body(c, nb, a):
@@ -267,7 +286,8 @@ def pair_sums_vjp(pair, fields, params, x, idx, box: Box, ct_sums, *, ct_maxima=
         gm_b, arg_b = _gather_tree(ct_maxima, nb.j), _gather_tree(arg, nb.j)
         th = jax.tree.map(lambda v: jnp.broadcast_to(v, a["i"].shape), theta)
 
-        def weighted(f_c, dx, th):
+        def weighted(f_rows, dx_rows, th):
+            f_c, dx = _stacked(f_rows), jnp.stack(dx_rows)
             # <g_c, f(c, b)> + <g_b, f(b, c)>, the maxima's candidates where their pair holds the maximum;
             # θ through f(c, b) only (f(b, c) is b's own pair: its θ part is summed where b is the a side)
             p = eqx.combine(th, params)
@@ -284,12 +304,13 @@ def pair_sums_vjp(pair, fields, params, x, idx, box: Box, ct_sums, *, ct_maxima=
                 total = total + jnp.where(arg_b[k] == a["i"], gm_b[k] * m2[k], 0.0)
             return jnp.sum(jnp.where(nb.valid, total, 0.0))
 
-        d_f, d_x, d_th = jax.grad(weighted, argnums=(0, 1, 2))(a["f"], nb.dx, th)
+        # rows (N,) in and out: XLA's CPU loops over (c, N) cotangents are several times slower
+        d_f, d_x, d_th = jax.grad(weighted, argnums=(0, 1, 2))(_rows(a["f"]), tuple(nb.dx), th)
         add = lambda u, v: jax.tree.map(jnp.add, u, v)
-        return dict(f=add(c["f"], d_f), x=c["x"] + d_x, th=add(c["th"], d_th))
+        return dict(f=add(c["f"], d_f), x=add(c["x"], d_x), th=add(c["th"], d_th))
 
     out = blocked_neighbour_loop(x, idx, box, body, carry, a_side, block=block, length=length)
-    return out["f"], jax.tree.map(jnp.sum, out["th"]), out["x"].T
+    return _stacked(out["f"]), jax.tree.map(jnp.sum, out["th"]), jnp.stack(out["x"], axis=1)
 
 
 def pair_sums(pair, fields, params, x, idx, box: Box, sums, maxima=None, *, length=None, block=None,
