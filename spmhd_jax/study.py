@@ -12,9 +12,11 @@ for all k parameters, or forward mode, k jvps: cheaper for k ≲ 3, no stored
 residuals); ``sweep`` tabulates f and df/dθ over values of one parameter; ``fit``
 minimises f with an optax optimiser.
 
-Which mode: reverse costs ≈ 3–4 forward runs for any k (plus the memory of the stored
-run: use ``checkpoint='step'`` or ``'nested'`` for long runs, ``integrate.run_steps``);
-forward costs ≈ 1.5–2 forward runs per parameter and no extra memory.
+Which mode: reverse costs ≈ 5–7 forward runs for any k with the gather adjoint of the
+neighbour passes (``Config.adjoint``, chosen here for reverse mode), plus the memory of
+the stored run (use ``checkpoint='nested'`` for long runs, ``integrate.run_steps``);
+forward costs ≈ 2.5–3.5 forward runs per parameter and no extra memory (the 48²
+Orszag-Tang vortex, docs/gradients.md).
 
 Gradients are of the discrete map: neighbour rebuilds and the time-step min are
 piecewise constant choices, so over long runs f(θ) is only piecewise smooth and the
@@ -220,7 +222,7 @@ def sensitivity(scene: Scene, diagnostic, params=("sigma_clean",), n_steps: int 
     {'value': f, 'grad': {name: df/dname}, 'n_steps', 'mode'}; for a sequence of
     diagnostics 'value' is {label: f} and 'grad' {label: {name: df/dname}}.
 
-    ``mode='reverse'`` (a backward pass per diagnostic, cost ≈ 3–4 forwards for any
+    ``mode='reverse'`` (a backward pass per diagnostic, cost ≈ 5–7 forwards for any
     number of parameters) or ``'forward'`` (a jvp per parameter).  Raises RuntimeError
     if the run failed a check."""
     names = _check_names(params)

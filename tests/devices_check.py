@@ -42,6 +42,27 @@ def rates_difference(scene, n_dev):
     return max(diffs.values())
 
 
+def gather_gradient_difference(scene, n_dev):
+    """The largest relative difference of the gradient of E_kin after 3 steps w.r.t. the
+    Params with the gather adjoint (Config.adjoint = 'gather'), D devices against one."""
+    import jax
+
+    from spmhd_jax import diagnostics
+
+    config = scene.config.replace(adjoint="gather")
+    state0 = integrate.prepare(scene).state
+    nl = integrate.allocate_neighbours(state0, config, margin=1.6)
+
+    def grad():
+        f = lambda p: diagnostics.kinetic_energy(integrate.run_steps(state0, p, config, nl, 3).state)
+        return jax.jit(jax.grad(f))(scene.params)
+
+    one = grad()
+    with devices.on(n_dev):
+        many = grad()
+    return max(relative(a, b) for a, b in zip(jax.tree.leaves(one), jax.tree.leaves(many)) if np.any(np.asarray(a)))
+
+
 def steps(scene, n_dev, n_steps):
     """The carry after ``n_steps`` steps on ``n_dev`` devices."""
     with devices.on(n_dev) as mesh:
@@ -64,6 +85,7 @@ def main():
     out["sharded"] = len(two.state.x.sharding.device_set)
     out["run_20_steps"] = state_difference(one.state, two.state)
     out["run_to_run"] = state_difference(two.state, again.state)
+    out["gather_gradient"] = gather_gradient_difference(tube, 2)
     with tempfile.TemporaryDirectory() as d:
         t_mid = float(one.state.time) / 2   # the restart: half the 20 steps, then the rest
         t_end = float(one.state.time)

@@ -5,7 +5,7 @@ import json
 
 import pytest
 
-from benchmarks import cost, mhd_suite, ordering, precision, tradeoff
+from benchmarks import cost, gradients, mhd_suite, ordering, precision, tradeoff
 
 
 @pytest.fixture
@@ -30,6 +30,18 @@ def test_precision_benchmark_table_and_json(results, capsys):
         assert 0.0 <= res["rebuilds_per_step"][dtype] <= 1.0
     assert set(ratio) == {"step", "build", "density", "rates", "no_build", "rest"}
     assert ratio["step"]["min"] == pytest.approx(rows["float64"]["step"]["min"] / rows["float32"]["step"]["min"])
+
+
+@pytest.mark.slow
+def test_gradients_benchmark_cost_rows(results, capsys):
+    """The cost part at 12², 4 steps: one row per step count with the four timings and
+    the reverse pass's memory (slow: three gradient compiles in a subprocess)."""
+    gradients.main(["--parts", "cost", "--cost-nx", "12", "--cost-steps", "4", "--rounds", "1"])
+    assert "rev/fwd" in capsys.readouterr().out
+    (row,) = json.loads((results / "gradients.json").read_text())["rows"]
+    assert row["steps"] == 4 and row["peak_mb"] >= 0
+    assert all(row[k] > 0 for k in ("forward_s", "reverse_s", "jvp_s"))
+    assert row["reverse_ratio"] == pytest.approx(row["reverse_s"] / row["forward_s"])
 
 
 def test_cost_benchmark_row(results, capsys):
