@@ -43,8 +43,12 @@ Taylor's formula,
 
 to O(δ³) and O(δ²) (relative h_tol² and h_tol^(4/3) or below).  Their derivatives come from
 a pass at h* that is traced only when the solve is differentiated (``_sums_at_root``, a
-``custom_jvp`` whose primal is the extrapolation and whose tangent is the pass's), so a
-forward solve costs the iteration's passes alone and a differentiated one one more.
+``custom_jvp`` whose primal is the extrapolation and whose jvp is the pass's, values and
+tangents: ∂²ρ_sum/∂h², which the extrapolation leaves at h* - δ, an O(δ) error, enters the
+derivative of Ω), so a forward solve costs the iteration's passes alone and a
+differentiated one one more.  With ``Config.adjoint = 'gather'`` the same pass at h*
+gives the values of a differentiated solve and its reverse-mode derivative is a gather
+pass (``_sums_at_root_gathered``).
 """
 from __future__ import annotations
 
@@ -117,19 +121,20 @@ def _sums_at_root(h, m, x, idx, length, box: Box, kernel: Kernel, ndim: int, ext
 def _sums_at_root_jvp(box, kernel, ndim, primals, tangents):
     h, m, x, idx, length, extrapolated = primals
     dh, dm, dx = tangents[:3]
-    _, tangent = jax.jvp(lambda h, m, x: _sums(h, m, x, idx, length, box, kernel, ndim), (h, m, x), (dh, dm, dx))
-    return extrapolated, tangent
+    return jax.jvp(lambda h, m, x: _sums(h, m, x, idx, length, box, kernel, ndim), (h, m, x), (dh, dm, dx))
 
 
 @functools.partial(jax.custom_vjp, nondiff_argnums=(5, 6, 7))
 def _sums_at_root_gathered(h, m, x, idx, length, box: Box, kernel: Kernel, ndim: int, extrapolated):
     """``_sums_at_root`` with the reverse-mode derivative of the pass at h* as a gather pass
-    (``operators.pair_sums_vjp``; Config.adjoint = 'gather'): nothing is summed forward."""
+    (``operators.pair_sums_vjp``; Config.adjoint = 'gather').  Differentiated, its values
+    are the pass's at h*, as ``_sums_at_root``'s are under its jvp (∂²ρ_sum/∂h² at h*, not
+    at the last pass's h, enters the derivative of Ω)."""
     return extrapolated
 
 
 def _sums_at_root_fwd(h, m, x, idx, length, box, kernel, ndim, extrapolated):
-    return extrapolated, (h, m, x, idx, length)
+    return _sums(h, m, x, idx, length, box, kernel, ndim), (h, m, x, idx, length)
 
 
 def _sums_at_root_bwd(box, kernel, ndim, res, ct):

@@ -12,7 +12,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from helpers import magnetic_energy_grad_and_fd, periodic_box_scene
+from helpers import magnetic_energy_grad_and_fd, periodic_box_scene, tight_h
 from rates_cases import scene_of
 
 from spmhd_jax import integrate
@@ -142,9 +142,36 @@ def _mhd_box(nonideal=()):
 @pytest.mark.parametrize("nonideal", [(), ("ohmic", "ambipolar", "hall")])
 def test_gather_gradient_through_a_run_matches_finite_differences(nonideal):
     """d E_mag(5 steps)/dθ with the gather adjoint, 2D MHD box 8² with cleaning,
-    artificial resistivity, the Børve correction (and the three non-ideal terms),
-    against central differences with ε = 1e-5 θ: rel. 1e-5."""
+    artificial resistivity, the Børve correction (and the three non-ideal terms), h
+    solved to 1e-12 (``helpers.tight_h``),
+    against central differences with ε = 1e-5 θ (1e-4 θ for the η, of 0.01 to 0.03: a
+    smaller step reaches the rounding floor of E_mag): rel. 1e-5."""
     names = ("sigma_clean", "alpha_B", "beta_hat") + (("eta_ohm", "eta_hall") if nonideal else ())
-    pairs = magnetic_energy_grad_and_fd(_mhd_box(nonideal), names, lambda x0: 1e-5 * max(abs(x0), 1.0))
+    pairs = magnetic_energy_grad_and_fd(tight_h(_mhd_box(nonideal)), names,
+                                        lambda x0: (1e-4 if x0 < 0.1 else 1e-5) * x0)
     for name, (g, fd) in pairs.items():
         assert abs(fd) > 0 and abs(g - fd) <= 1e-5 * abs(fd), (name, g, fd)
+
+
+@pytest.mark.parametrize("case", ["mhd_2d_ot_euler_potentials", "mhd_2d_ot_vector_potential", "mhd_2d_ot_sts"])
+@pytest.mark.slow
+def test_run_gradient_matches_autodiff(case):
+    """The gradient of E_mag + Σ|v|² after 3 steps w.r.t. every Params leaf, gather
+    against autodiff: the field passes of the potentials and the super-time-stepping
+    cycle's passes (measured 2e-15 to 3e-15 for the potentials).  Slow: two gradient
+    compiles per case."""
+    from spmhd_jax import diagnostics
+
+    scene = scene_of(case)
+    state0 = integrate.prepare(scene).state
+    nl = integrate.allocate_neighbours(state0, scene.config, margin=1.6)
+    grads = []
+    for mode in ("autodiff", "gather"):
+        config = scene.config.replace(adjoint=mode)
+
+        def objective(params, config=config):
+            c = integrate.run_steps(state0, params, config, nl, 3)
+            return diagnostics.magnetic_energy(c.state, c.fluid, params) + jnp.sum(c.state.v ** 2)
+
+        grads.append(jax.jit(jax.grad(objective))(scene.params))
+    assert _worst(*grads) <= TOLERANCE

@@ -34,9 +34,9 @@ def test_precision_benchmark_table_and_json(results, capsys):
 
 @pytest.mark.slow
 def test_gradients_benchmark_cost_rows(results, capsys):
-    """The cost part at 12², 4 steps: one row per step count with the four timings and
+    """The cost part at 16², 4 steps: one row per step count with the four timings and
     the reverse pass's memory (slow: three gradient compiles in a subprocess)."""
-    gradients.main(["--parts", "cost", "--cost-nx", "12", "--cost-steps", "4", "--rounds", "1"])
+    gradients.main(["--parts", "cost", "--cost-nx", "16", "--cost-steps", "4", "--rounds", "1"])
     assert "rev/fwd" in capsys.readouterr().out
     (row,) = json.loads((results / "gradients.json").read_text())["rows"]
     assert row["steps"] == 4 and row["peak_mb"] >= 0

@@ -50,7 +50,7 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
-from ..operators import blocked_neighbour_loop, cross, difference_curl, gather, pad3
+from ..operators import cross, difference_curl, pad3, pair_sums
 from .term import PairTerm
 
 POTENTIAL_INDUCTIONS = ("euler_potentials", "vector_potential")
@@ -98,13 +98,14 @@ def potential_field(potential, m, x, nl_idx, dens, config, length=None):
     d, kernel = config.ndim, config.kernel_fn
     G = config.euler_background
 
-    def body(grad, nb, a):
-        w = gather(m, nb.j) * kernel.dw_dr(nb.r, a["h"], d)
-        diff = potential_differences(a["P"], gather(P_t, nb.j), nb.dx, G, d)   # (2, N)
-        return grad + w * diff[:, None, :] * nb.rhat[None]
+    def pair(a, b, nb, params):
+        w = b["m"] * kernel.dw_dr(nb.r, a["h"], d)
+        diff = potential_differences(a["P"], b["P"], nb.dx, G, d)   # (2, N)
+        return dict(grad=(w * diff[:, None, :] * nb.rhat[None]).reshape(2 * d, -1)), {}
 
-    grad = blocked_neighbour_loop(x, nl_idx, config.box, body, jnp.zeros((2, d) + m.shape, m.dtype),
-                                  dict(h=dens.h, P=P_t), length=length)
+    grad = pair_sums(pair, dict(h=dens.h, P=P_t, m=m), None, x, nl_idx, config.box,
+                     dict(grad=jnp.zeros((2 * d,) + m.shape, m.dtype)), length=length,
+                     adjoint=config.adjoint)["grad"].reshape((2, d) + m.shape)
     grad = -grad / (dens.omega * dens.rho)
     return euler_field(grad, G, d).T
 

@@ -1,7 +1,7 @@
 """The pair-term interface: how a physics term takes part in the one fused rates loop.
 
 ``rates.compute_rates`` evaluates every enabled term in ONE pass over the neighbour
-slots (``operators.blocked_neighbour_loop``).  A term is a class with
+slots (``operators.pair_sums``).  A term is a class with
 
     enabled(config)            static: is the term compiled for this Config?
     prepare(inputs) -> dict    per-particle values the term brings, full arrays with N
