@@ -329,7 +329,8 @@ def pair_sums(pair, fields, params, x, idx, box: Box, sums, maxima=None, *, leng
 
     ``adjoint``: how reverse mode differentiates the pass.  'autodiff': JAX's own (the
     transpose of every gather is a scatter-add, and the slot loop stores per-slot
-    residuals); forward and reverse mode.  'gather': a custom VJP (reverse mode only).
+    residuals); forward and reverse mode.  'gather': a custom VJP (reverse mode only,
+    one device: on several, ``devices.axis_size() > 1``, it raises ValueError).
     The rows are symmetric: b is in the row of a exactly when a is in the row of b
     (the search criterion is symmetric in a and b, ``neighbours``; the support prefixes
     of ``length`` are the near entries of (3) there, also symmetric, or the whole rows;
@@ -353,11 +354,14 @@ def pair_sums(pair, fields, params, x, idx, box: Box, sums, maxima=None, *, leng
     from the shared values, and differentiates them once.
     """
     maxima = {} if maxima is None else maxima
+    if adjoint != "gather" and adjoint != "autodiff":
+        raise ValueError(f"pair_sums: adjoint={adjoint!r}; choose 'autodiff' or 'gather'")
+    if adjoint == "gather" and devices.axis_size() > 1:
+        raise ValueError(f"pair_sums: adjoint='gather' runs on one device, not {devices.axis_size()}; "
+                         "differentiate on one device")
     if adjoint == "autodiff":
         out = _pass(pair, context, fields, params, x, idx, length, sums, maxima, box, block, False)
         return {**out["s"], **out["m"]}
-    if adjoint != "gather":
-        raise ValueError(f"pair_sums: adjoint={adjoint!r}; choose 'autodiff' or 'gather'")
     return _gathered(pair, context, box, block, fields, params, x, idx, length, sums, maxima)
 
 

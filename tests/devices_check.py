@@ -42,9 +42,9 @@ def rates_difference(scene, n_dev):
     return max(diffs.values())
 
 
-def gather_gradient_difference(scene, n_dev):
-    """The largest relative difference of the gradient of E_kin after 3 steps w.r.t. the
-    Params with the gather adjoint (Config.adjoint = 'gather'), D devices against one."""
+def gather_refused(scene, n_dev):
+    """Whether a gradient with Config.adjoint = 'gather' on ``n_dev`` devices stops with
+    the one-line error (the gather adjoint runs on one device)."""
     import jax
 
     from spmhd_jax import diagnostics
@@ -52,15 +52,13 @@ def gather_gradient_difference(scene, n_dev):
     config = scene.config.replace(adjoint="gather")
     state0 = integrate.prepare(scene).state
     nl = integrate.allocate_neighbours(state0, config, margin=1.6)
-
-    def grad():
-        f = lambda p: diagnostics.kinetic_energy(integrate.run_steps(state0, p, config, nl, 3).state)
-        return jax.jit(jax.grad(f))(scene.params)
-
-    one = grad()
+    f = lambda p: diagnostics.kinetic_energy(integrate.run_steps(state0, p, config, nl, 3).state)
     with devices.on(n_dev):
-        many = grad()
-    return max(relative(a, b) for a, b in zip(jax.tree.leaves(one), jax.tree.leaves(many)) if np.any(np.asarray(a)))
+        try:
+            jax.jit(jax.grad(f))(scene.params)
+        except ValueError as e:
+            return "adjoint='gather' runs on one device" in str(e)
+    return False
 
 
 def steps(scene, n_dev, n_steps):
@@ -85,7 +83,7 @@ def main():
     out["sharded"] = len(two.state.x.sharding.device_set)
     out["run_20_steps"] = state_difference(one.state, two.state)
     out["run_to_run"] = state_difference(two.state, again.state)
-    out["gather_gradient"] = gather_gradient_difference(tube, 2)
+    out["gather_refused"] = gather_refused(tube, 2)
     with tempfile.TemporaryDirectory() as d:
         t_mid = float(one.state.time) / 2   # the restart: half the 20 steps, then the rest
         t_end = float(one.state.time)

@@ -39,9 +39,9 @@ def test_twenty_steps_on_two_devices(two_devices):
     assert two_devices["run_to_run"] == 0.0       # bit-identical at a fixed device count
 
 
-def test_gather_adjoint_on_two_devices(two_devices):
-    # the gradient through 3 steps of the 1D tube (odd count) with Config.adjoint = 'gather'
-    assert two_devices["gather_gradient"] <= 1e-10
+def test_gather_adjoint_on_two_devices_is_refused(two_devices):
+    # a gradient through 3 steps of the 1D tube with Config.adjoint = 'gather' stops with the one-line error
+    assert two_devices["gather_refused"]
 
 
 def test_restart_on_two_devices(two_devices):
