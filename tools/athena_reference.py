@@ -73,6 +73,12 @@ def input_text(preset: str, cells: int, x_min: float, x_max: float, x_interface:
     for side, s in (("l", p.left), ("r", p.right)):
         blocks["problem"].update({f"d{side}": s.rho, f"p{side}": s.P, f"u{side}": s.vx, f"v{side}": s.vy,
                                   f"w{side}": s.vz, f"bx{side}": s.Bx, f"by{side}": s.By, f"bz{side}": s.Bz})
+    return athinput(blocks)
+
+
+def athinput(blocks: dict) -> str:
+    """The text of an Athena++ input file: one ``<block>`` per key of ``blocks``, its
+    ``name = value`` lines (floats to 17 significant digits)."""
     lines = []
     for block, values in blocks.items():
         lines.append(f"<{block}>")

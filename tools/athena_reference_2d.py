@@ -65,7 +65,9 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "tools"))
 
+from athena_reference import athinput  # noqa: E402
 from spmhd_jax.setups import mhd_blast, mhd_rotor, orszag_tang  # noqa: E402
 
 #: per problem: Athena++ problem generator, the package setup's box, the shift from
@@ -131,12 +133,7 @@ def input_text(problem: str, cells: int, cfl: float) -> str:
         "hydro": dict(gamma=float(p["gamma"])),
         "problem": dict(p["problem"]),
     }
-    lines = []
-    for block, values in blocks.items():
-        lines.append(f"<{block}>")
-        lines += [f"{k} = {v:.17g}" if isinstance(v, float) else f"{k} = {v}" for k, v in values.items()]
-        lines.append("")
-    return "\n".join(lines)
+    return athinput(blocks)
 
 
 def read_vtk(path: Path) -> tuple[dict, float, int, tuple[int, int]]:
